@@ -1,0 +1,1 @@
+"""The link to the rig firmware: ports, the serial transport and the RigLink."""
