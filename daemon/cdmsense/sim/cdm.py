@@ -1,0 +1,137 @@
+"""Kinematics of the notched CDM: actuator steps -> notch angles -> planar centreline.
+
+The tendon drive is ``u = (steps_A - steps_B) / max_steps`` in [-1, 1]. Each notch sees the drive
+through its own play operator (friction between the tendon and the notch walls): the notch's
+effective drive ``v`` stays where it was until ``u`` leaves the band ``[v - r|u|, v + r|u|]``. The
+band grows with ``|u|`` because friction grows with tendon tension, so the loop closes at the
+straight pose; ``r`` grows toward the tip and shrinks with pretension. A notch's angle is its
+share ``w`` of the tip range times ``f(v / (1 - r))`` with ``f(x) = x (1 + c - c|x|)``, so on the
+loading branch the tip reaches exactly the full range at ``max_steps`` while the unloading branch
+stays more bent. Unequal shares make the curvature grow toward the tip (C-shapes).
+
+Frames: the tool frame has its origin at the CDM base, x along the straight axis, y in the
+bending plane toward the side positive (A) bending goes to; millimetres; angles counter-clockwise.
+Pure numpy, no asyncio.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from cdmsense.sim.params import TwinParams
+
+FloatArray = npt.NDArray[np.float64]
+
+POINTS_PER_NOTCH = 4
+
+
+def drive(steps_a: float, steps_b: float, max_steps: int) -> float:
+    """The normalised antagonistic tendon drive in [-1, 1]."""
+    return max(-1.0, min(1.0, (steps_a - steps_b) / max_steps))
+
+
+def play_update(v: FloatArray, u: float, play: FloatArray) -> FloatArray:
+    """One step of the per-notch play operator with a load-proportional band."""
+    half = play * abs(u)
+    return np.clip(v, u - half, u + half)
+
+
+def shape_function(x: FloatArray, stiffening: float) -> FloatArray:
+    """Monotonic odd map of normalised drive to normalised angle, ``f(±1) = ±1``."""
+    return x * (1.0 + stiffening - stiffening * np.abs(x))
+
+
+class CdmKinematics:
+    """The hysteretic state of the 26 notches and the geometry that follows from it."""
+
+    def __init__(self, params: TwinParams) -> None:
+        self._p = params
+        self._weights = np.asarray(params.notch_weights, dtype=np.float64)
+        self._play = np.asarray(params.notch_play, dtype=np.float64)
+        self._v = np.zeros(params.n_notches, dtype=np.float64)
+        self._range_rad = math.radians(params.tip_range_deg)
+        self._notch_rad = np.zeros(params.n_notches, dtype=np.float64)
+
+    # --- state ------------------------------------------------------------------------------
+
+    def update(self, steps_a: float, steps_b: float) -> None:
+        """Move the notches to the actuator positions (call along a monotonic path)."""
+        u = drive(steps_a, steps_b, self._p.max_steps)
+        self._v = play_update(self._v, u, self._play)
+        x = np.clip(self._v / (1.0 - self._play), -1.0, 1.0)
+        self._notch_rad = self._weights * self._range_rad * shape_function(x, self._p.stiffening)
+
+    @property
+    def notch_angles_rad(self) -> FloatArray:
+        """Bend of each notch, base first (a copy)."""
+        return self._notch_rad.copy()
+
+    @property
+    def tip_angle_deg(self) -> float:
+        """Tangent angle of the tip relative to the base axis."""
+        return math.degrees(float(self._notch_rad.sum()))
+
+    # --- geometry ---------------------------------------------------------------------------
+
+    def angle_at_rad(self, arc_mm: float) -> float:
+        """Accumulated bend from the base to arc length ``arc_mm`` (clipped to the CDM)."""
+        return float(np.dot(self._overlap(0.0, arc_mm), self._notch_rad))
+
+    def bend_between_rad(self, start_mm: float, end_mm: float) -> FloatArray:
+        """Per-notch bend inside the arc ``[start_mm, end_mm]`` (partial notches scaled)."""
+        return self._overlap(start_mm, end_mm) * self._notch_rad
+
+    def _overlap(self, start_mm: float, end_mm: float) -> FloatArray:
+        length = self._p.notch_length_mm
+        lo = np.arange(self._p.n_notches, dtype=np.float64) * length
+        inside = np.minimum(end_mm, lo + length) - np.maximum(start_mm, lo)
+        return np.clip(inside / length, 0.0, 1.0)
+
+    def points_at(self, arc_mm: FloatArray) -> FloatArray:
+        """Centreline points ``(N, 2)`` at the given arc lengths (each notch a circular arc)."""
+        length = self._p.notch_length_mm
+        n = self._p.n_notches
+        theta = self._notch_rad
+        # Start pose of each notch.
+        heading0 = np.concatenate(([0.0], np.cumsum(theta)[:-1]))
+        chord = _arc_chord(theta, length)
+        mid_heading = heading0 + theta / 2.0
+        starts = np.zeros((n + 1, 2), dtype=np.float64)
+        starts[1:, 0] = np.cumsum(chord * np.cos(mid_heading))
+        starts[1:, 1] = np.cumsum(chord * np.sin(mid_heading))
+
+        s = np.clip(np.asarray(arc_mm, dtype=np.float64), 0.0, self._p.cdm_length_mm)
+        idx = np.minimum((s / length).astype(np.int64), n - 1)
+        frac = (s - idx * length) / length
+        part = theta[idx] * frac
+        c = _arc_chord(part, frac * length)
+        h = heading0[idx] + part / 2.0
+        out = starts[idx].copy()
+        out[:, 0] += c * np.cos(h)
+        out[:, 1] += c * np.sin(h)
+        return out
+
+    def centerline_mm(self) -> FloatArray:
+        """The neutral axis, base to tip, ``POINTS_PER_NOTCH`` points per notch, ``(N, 2)``."""
+        count = self._p.n_notches * POINTS_PER_NOTCH + 1
+        return self.points_at(np.linspace(0.0, self._p.cdm_length_mm, count))
+
+    def joint_positions_mm(self) -> FloatArray:
+        """Positions ``(5, 2)`` of the marker joints 1..5 (mid-notch of each marker notch)."""
+        arcs = np.array([self._p.marker_arc_mm(k) for k in range(1, 6)], dtype=np.float64)
+        return self.points_at(arcs)
+
+    def joint_angles_deg(self) -> FloatArray:
+        """Tangent angle ``(5,)`` of the centreline at each marker joint."""
+        rad = [self.angle_at_rad(self._p.marker_arc_mm(k)) for k in range(1, 6)]
+        return np.degrees(np.array(rad, dtype=np.float64))
+
+
+def _arc_chord(theta: FloatArray, length: FloatArray | float) -> FloatArray:
+    """Chord of a circular arc of bend ``theta`` and arc length ``length`` (exact at 0)."""
+    half = np.asarray(theta, dtype=np.float64) / 2.0
+    # sinc form: 2 L sin(θ/2)/θ, with np.sinc(x) = sin(πx)/(πx).
+    return np.asarray(length, dtype=np.float64) * np.sinc(half / np.pi)

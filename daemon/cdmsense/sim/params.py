@@ -1,0 +1,151 @@
+"""Every number of the digital twin in one frozen, seeded record.
+
+The defaults are the paper's rig (``paper/sliding-rfs-shape-sensing.tex``, DESIGN §1) where the
+paper gives a number, and plausible values for the things it only describes qualitatively
+(hysteresis, drift, noise). ``docs/simulator.md`` explains each field. Two twins built from equal
+``TwinParams`` and driven by the same commands on the same clock produce identical data.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+N_MARKERS = 5
+
+
+@dataclass(frozen=True, slots=True)
+class TwinParams:
+    """The physical and firmware parameters of the twin (lengths in mm, times in s)."""
+
+    seed: int = 0
+
+    # --- CDM geometry (paper §II-A) -----------------------------------------------------
+    cdm_length_mm: float = 102.14
+    n_notches: int = 26
+    outer_diameter_mm: float = 18.0
+    inner_diameter_mm: float = 12.0
+    # Notch numbers (1 = most proximal) carrying the red markers of joints 1..5.
+    marker_notches: tuple[int, ...] = (5, 10, 15, 20, 25)
+
+    # --- actuation -------------------------------------------------------------------------
+    max_steps: int = 1440
+    tip_range_deg: float = 90.0  # A at max_steps bends the tip to +this, B to -this
+    actuator_speed_steps_s: float = 400.0
+    # Share of bending taken by the most distal notch relative to the most proximal one, minus 1:
+    # 1.5 makes the tip notch bend 2.5 times as much as the base notch (a C-shape, not an arc).
+    distal_gain: float = 1.5
+    # Tendon-to-angle nonlinearity f(u) = u (1 + c - c|u|): the first steps bend more than the last.
+    stiffening: float = 0.25
+
+    # --- friction hysteresis (tendon/notch friction, grows with tension and toward the tip) ---
+    hysteresis_base: float = 0.03  # play of notch 1 as a fraction of the drive, at pretension 1
+    hysteresis_tip: float = 0.10  # play of the last notch, at pretension 1
+    pretension: float = 1.0  # tendon pretension relative to the paper's set-up (0 = slack)
+    pretension_sensitivity: float = 1.0  # play scales with (1 + s) / (1 + s * pretension)
+
+    # --- RFS (Spectra Symbol FS-L-095) ----------------------------------------------------
+    rfs_active_length_mm: float = 95.25
+    rfs_length_mm: float = 112.24
+    rfs_flat_ohm: float = 10_000.0
+    rfs_own_gain_per_rad: float = 2.0  # relative resistance rise per rad bent toward its side
+    rfs_own_quad_per_rad2: float = 0.4  # and its square term (the sensor stiffens into cracks)
+    rfs_other_gain_per_rad: float = 0.06  # bending away from its side barely changes it
+    rfs_hysteresis_rad: float = 0.015  # play of the sensor's own response (about 0.9°)
+    rfs_creep_fraction: float = 0.05  # share of a resistance change that arrives slowly
+    rfs_creep_tau_s: float = 2.5  # first-order relaxation time constant of that share
+    divider_ohm: float = 10_000.0
+    adc_max: int = 1023
+    adc_noise_lsb: float = 1.5  # standard deviation of one ADC read
+    oversample: int = 4  # the firmware averages this many reads per sample
+    # Wall channels sit at this distance from the neutral axis: mean of the OD and ID radii.
+    channel_offset_mm: float = 7.5
+
+    # --- encoders and racks ---------------------------------------------------------------
+    mm_per_count: float = 0.02
+    slide: bool = True  # motorised racks; False = racks moved by hand
+    rack_speed_mm_s: float = 10.0
+
+    # --- firmware -------------------------------------------------------------------------
+    sample_rate_hz: int = 20
+    watchdog_s: float = 2.0
+    firmware_name: str = "CDMSense-Twin"
+    firmware_version: str = "1.0.0"
+
+    # Longest integration step while something moves; nothing is integrated when all is still.
+    max_substep_s: float = field(default=0.005, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.n_notches < 1 or self.cdm_length_mm <= 0:
+            raise ValueError("the CDM needs at least one notch and a positive length")
+        if len(self.marker_notches) != N_MARKERS:
+            raise ValueError(f"need {N_MARKERS} marker notches, got {self.marker_notches}")
+        if any(not 1 <= n <= self.n_notches for n in self.marker_notches):
+            raise ValueError(f"marker notches {self.marker_notches} outside 1..{self.n_notches}")
+        if list(self.marker_notches) != sorted(set(self.marker_notches)):
+            raise ValueError("marker notches must increase from base to tip")
+        if not (math.isfinite(self.actuator_speed_steps_s) and self.actuator_speed_steps_s > 0):
+            raise ValueError("actuator speed must be finite and positive")
+        if not (math.isfinite(self.rack_speed_mm_s) and self.rack_speed_mm_s > 0):
+            raise ValueError("rack speed must be finite and positive")
+        if not 0 <= self.stiffening < 1:
+            raise ValueError("stiffening must be in [0, 1) to keep the bend monotonic")
+        if self.pretension < 0:
+            raise ValueError("pretension cannot be negative")
+        if max(self.notch_play) >= 0.5:
+            raise ValueError("hysteresis play must stay below 0.5 of the drive")
+        if self.oversample < 1 or self.mm_per_count <= 0 or self.max_steps < 1:
+            raise ValueError("oversample, mm_per_count and max_steps must be positive")
+        if not 1 <= self.sample_rate_hz <= 500:
+            raise ValueError("sample rate must be 1..500 Hz")
+
+    # --- derived quantities -----------------------------------------------------------------
+
+    @property
+    def notch_length_mm(self) -> float:
+        """Arc length of one notch along the neutral axis."""
+        return self.cdm_length_mm / self.n_notches
+
+    @property
+    def notch_weights(self) -> tuple[float, ...]:
+        """Share of the tip angle each notch (base first) carries; sums to 1."""
+        n = self.n_notches
+        raw = [1.0 + self.distal_gain * (i / (n - 1) if n > 1 else 0.0) for i in range(n)]
+        total = sum(raw)
+        return tuple(w / total for w in raw)
+
+    @property
+    def notch_play(self) -> tuple[float, ...]:
+        """Per-notch play (fraction of the drive per unit drive), base first."""
+        n = self.n_notches
+        s = self.pretension_sensitivity
+        scale = (1.0 + s) / (1.0 + s * self.pretension)
+        return tuple(
+            scale
+            * (self.hysteresis_base
+               + (self.hysteresis_tip - self.hysteresis_base) * (i / (n - 1) if n > 1 else 1.0))
+            for i in range(n)
+        )
+
+    def marker_arc_mm(self, k: int) -> float:
+        """Arc length from the base to the marker of joint ``k`` (1..5): mid-notch."""
+        if not 1 <= k <= N_MARKERS:
+            raise ValueError(f"joint {k} outside 1..{N_MARKERS}")
+        return (self.marker_notches[k - 1] - 0.5) * self.notch_length_mm
+
+    def section_depth_counts(self, k: int) -> int:
+        """Encoder reading that puts an RFS tip at the marker of joint ``k`` with the CDM straight.
+
+        Encoders read 0 with the sensor tip at the CDM base (as at boot, or after ZERO there).
+        """
+        return round(self.marker_arc_mm(k) / self.mm_per_count)
+
+    @property
+    def max_depth_counts(self) -> int:
+        """Encoder reading of a sensor tip at the CDM tip (the channel's end), CDM straight."""
+        return math.floor(self.cdm_length_mm / self.mm_per_count)
+
+    @property
+    def caps(self) -> tuple[str, ...]:
+        """Capabilities announced in HELLO."""
+        return ("slide",) if self.slide else ()

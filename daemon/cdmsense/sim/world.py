@@ -1,0 +1,281 @@
+"""The one shared world of the twin: actuators, CDM, both RFS, racks and encoders.
+
+Everything a consumer of the twin sees comes from one :class:`TwinWorld`: the firmware's samples
+(RFS ADC values, encoder counts, actuator steps) and the camera renderer's picture
+(:meth:`TwinWorld.centerline_mm`, :meth:`TwinWorld.joint_positions_mm`), so they never disagree.
+The world only ever reads time from its :class:`~cdmsense.clock.Clock`; it integrates motion when
+told to (:meth:`advance`), and readouts describe the state at :attr:`t_s`, the time it was last
+advanced to. No asyncio, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from cdmsense.clock import Clock
+from cdmsense.sim.cdm import CdmKinematics
+from cdmsense.sim.encoders import DeltaE, RackEncoder
+from cdmsense.sim.params import TwinParams
+from cdmsense.sim.rfs import SIDE_SIGN, RfsChannel, SensorSide, active_region_mm
+
+ActuatorName = Literal["A", "B"]
+RackSide = Literal["L", "R", "B"]
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """A position and heading in the tool frame."""
+
+    x_mm: float
+    y_mm: float
+    angle_deg: float
+
+
+class Actuator:
+    """A linear stepper pulling one tendon, moving at a finite speed to an absolute target."""
+
+    def __init__(self, speed_steps_s: float) -> None:
+        self.position_steps = 0.0
+        self.target_steps: float | None = None
+        self._speed = speed_steps_s
+
+    @property
+    def moving(self) -> bool:
+        return self.target_steps is not None
+
+    @property
+    def steps(self) -> int:
+        """Position in whole steps (what the firmware counts)."""
+        return round(self.position_steps)
+
+    def remaining_s(self) -> float:
+        if self.target_steps is None:
+            return math.inf
+        return abs(self.target_steps - self.position_steps) / self._speed
+
+    def step(self, dt_s: float) -> None:
+        if self.target_steps is None:
+            return
+        err = self.target_steps - self.position_steps
+        travel = self._speed * dt_s
+        if abs(err) <= travel + 1e-9:
+            self.position_steps = self.target_steps
+            self.target_steps = None
+        else:
+            self.position_steps += math.copysign(travel, err)
+
+
+class TwinWorld:
+    """The physical state of the rig, advanced on the clock it was given.
+
+    Commands take effect at :attr:`t_s`; call :meth:`advance` first if the clock has moved. The
+    random number generator (seeded from ``params.seed``) is used only by :meth:`rfs_adc`, so the
+    same seed and the same sequence of calls at the same clock times give the same data.
+    """
+
+    def __init__(self, params: TwinParams, clock: Clock) -> None:
+        self.params = params
+        self._clock = clock
+        self._t = clock.now()
+        self._rng = np.random.default_rng(params.seed)
+        self._cdm = CdmKinematics(params)
+        self._actuators: dict[ActuatorName, Actuator] = {
+            "A": Actuator(params.actuator_speed_steps_s),
+            "B": Actuator(params.actuator_speed_steps_s),
+        }
+        self._racks: dict[SensorSide, RackEncoder] = {"L": RackEncoder(params),
+                                                      "R": RackEncoder(params)}
+        self._rfs: dict[SensorSide, RfsChannel] = {"L": RfsChannel("L", params),
+                                                   "R": RfsChannel("R", params)}
+        self._settle(0.0)
+
+    # --- time ---------------------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """The clock time the state describes."""
+        return self._t
+
+    def advance(self) -> None:
+        """Integrate all motion up to ``clock.now()``."""
+        self.advance_to(self._clock.now())
+
+    def advance_to(self, t_s: float) -> None:
+        """Integrate up to ``t_s`` (no-op if the world is already there or later)."""
+        remaining = t_s - self._t
+        while remaining > 0:
+            h = min(remaining, self.params.max_substep_s) if self.moving else remaining
+            for act in self._actuators.values():
+                act.step(h)
+            self._cdm.update(self._actuators["A"].position_steps,
+                             self._actuators["B"].position_steps)
+            for side, rack in self._racks.items():
+                rack.step(h, self._delta_e_fn(side))
+            self._settle(h)
+            remaining -= h
+            self._t += h
+        self._t = max(self._t, t_s)
+
+    def motion_end_s(self) -> float:
+        """Clock time at which the motion in progress ends (``inf`` when nothing moves)."""
+        eta = min(
+            [a.remaining_s() for a in self._actuators.values()]
+            + [r.remaining_s(self._delta_e_fn(s)) for s, r in self._racks.items()]
+        )
+        return self._t + eta
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def move_actuator(self, actuator: ActuatorName, target_steps: int) -> None:
+        """Start moving an actuator to an absolute step count (0..max_steps), replacing any move."""
+        if not 0 <= target_steps <= self.params.max_steps:
+            raise ValueError(f"target {target_steps} outside 0..{self.params.max_steps}")
+        act = self._actuators[actuator]
+        act.target_steps = float(target_steps)
+        if act.position_steps == act.target_steps:
+            act.target_steps = None
+
+    def stop(self) -> None:
+        """Stop both actuators and both racks where they are."""
+        for act in self._actuators.values():
+            act.target_steps = None
+        for rack in self._racks.values():
+            rack.stop()
+
+    def slide_rack(self, side: RackSide, target_counts: int) -> None:
+        """Drive rack ``L``, ``R`` or both (``B``) to an encoder reading (needs ``slide``)."""
+        if not self.params.slide:
+            raise RuntimeError("this rig has no rack motors (slide=False)")
+        for s in self._sides(side):
+            self._racks[s].start(target_counts)
+            self._racks[s].step(0.0, self._delta_e_fn(s))
+
+    def move_rack_by_hand(self, side: RackSide, counts: int) -> None:
+        """Slide rack(s) by hand, at once, until the encoder reads ``counts`` (for slide=False)."""
+        for s in self._sides(side):
+            self._racks[s].set_by_hand(counts, self._delta_e_fn(s))
+        self._settle(0.0)
+
+    def zero_encoders(self) -> None:
+        """Make both encoders read 0 where they are now."""
+        for s, rack in self._racks.items():
+            rack.zero(self._delta_e_fn(s))
+
+    # --- readouts -----------------------------------------------------------------------------
+
+    @property
+    def moving(self) -> bool:
+        """Any actuator or rack in motion."""
+        return self.actuators_moving or self.racks_moving
+
+    @property
+    def actuators_moving(self) -> bool:
+        return any(a.moving for a in self._actuators.values())
+
+    @property
+    def racks_moving(self) -> bool:
+        return any(r.moving for r in self._racks.values())
+
+    def actuator_moving(self, actuator: ActuatorName) -> bool:
+        return self._actuators[actuator].moving
+
+    def rack_moving(self, side: SensorSide) -> bool:
+        return self._racks[side].moving
+
+    def rack_limit_hit(self, side: SensorSide) -> bool:
+        """The last rack motion on ``side`` ended at a channel end short of its target."""
+        return self._racks[side].limit_hit
+
+    def actuator_steps(self) -> tuple[int, int]:
+        """``(ma, mb)``: whole steps of actuators A and B."""
+        return (self._actuators["A"].steps, self._actuators["B"].steps)
+
+    def encoder_counts(self) -> tuple[int, int]:
+        """``(el, er)``: the two encoder readings (signed counts since the last zeroing)."""
+        return (self._racks["L"].counts(self._delta_e_fn("L")),
+                self._racks["R"].counts(self._delta_e_fn("R")))
+
+    def encoder_mm(self) -> tuple[float, float]:
+        """``(E_L, E_R)`` in mm as the daemon computes them: counts times ``mm_per_count``."""
+        el, er = self.encoder_counts()
+        return (el * self.params.mm_per_count, er * self.params.mm_per_count)
+
+    def delta_e_mm(self) -> tuple[float, float]:
+        """``(ΔE_L, ΔE_R)``: the channel-length change up to each sensor tip, unquantised."""
+        return (self._delta_e_fn("L")(self._racks["L"].tip_depth_mm),
+                self._delta_e_fn("R")(self._racks["R"].tip_depth_mm))
+
+    def rfs_tip_depth_mm(self) -> tuple[float, float]:
+        """Arc length from the base to each sensor tip (the ground truth behind E_L, E_R)."""
+        return (self._racks["L"].tip_depth_mm, self._racks["R"].tip_depth_mm)
+
+    def rfs_resistance_ohm(self) -> tuple[float, float]:
+        """``(R_L, R_R)``: the true sensor resistances now (with creep, without noise)."""
+        return (self._rfs["L"].resistance_ohm, self._rfs["R"].resistance_ohm)
+
+    def rfs_adc(self) -> tuple[float, float]:
+        """``(rl, rr)``: one oversampled, noisy ADC sample of each divider (draws from the rng)."""
+        return (self._rfs["L"].read_adc(self._rng), self._rfs["R"].read_adc(self._rng))
+
+    @property
+    def tip_angle_deg(self) -> float:
+        """Tangent angle of the tip relative to the base axis (+ toward A)."""
+        return self._cdm.tip_angle_deg
+
+    @property
+    def base_pose(self) -> Pose2D:
+        """The CDM base in the tool frame: the origin, heading along +x, by definition."""
+        return Pose2D(0.0, 0.0, 0.0)
+
+    @property
+    def tip_pose(self) -> Pose2D:
+        """The CDM tip: position of the end of the centreline and its heading."""
+        x, y = self._cdm.points_at(np.array([self.params.cdm_length_mm]))[0]
+        return Pose2D(float(x), float(y), self.tip_angle_deg)
+
+    def centerline_mm(self) -> FloatArray:
+        """The neutral axis from base to tip in the tool frame, ``(N, 2)`` mm."""
+        return self._cdm.centerline_mm()
+
+    def joint_positions_mm(self) -> FloatArray:
+        """Marker joints 1..5 in the tool frame, ``(5, 2)`` mm (rows are joints, base first)."""
+        return self._cdm.joint_positions_mm()
+
+    def joint_angles_deg(self) -> FloatArray:
+        """Tangent angles ``(5,)`` at the marker joints."""
+        return self._cdm.joint_angles_deg()
+
+    def notch_angles_deg(self) -> FloatArray:
+        """Bend of each of the notches, base first."""
+        return np.degrees(self._cdm.notch_angles_rad)
+
+    # --- internals ----------------------------------------------------------------------------
+
+    def _sides(self, side: RackSide) -> tuple[SensorSide, ...]:
+        if side == "B":
+            return ("L", "R")
+        if side in ("L", "R"):
+            return (side,)
+        raise ValueError(f"rack side {side!r} is not L, R or B")
+
+    def _delta_e_fn(self, side: SensorSide) -> DeltaE:
+        offset = self.params.channel_offset_mm
+        sign = SIDE_SIGN[side]
+        cdm = self._cdm
+
+        def delta_e(depth_mm: float) -> float:
+            return -sign * offset * cdm.angle_at_rad(depth_mm)
+
+        return delta_e
+
+    def _settle(self, dt_s: float) -> None:
+        for side, rfs in self._rfs.items():
+            start, end = active_region_mm(self._racks[side].tip_depth_mm, self.params)
+            rfs.update(self._cdm.bend_between_rad(start, end), dt_s)
+
