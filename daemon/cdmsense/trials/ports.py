@@ -1,0 +1,88 @@
+"""What the trial runner needs of the rig, the camera and the event hub, as small protocols.
+
+The runner imports no device class: the serial :class:`~cdmsense.rig.link.RigLink` satisfies
+:class:`TrialRig`, and a camera task satisfies :class:`GroundTruthSource`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal, Protocol
+
+from cdmsense.protocol import Actuator, Hello, Sample
+
+
+class SampleStream(Protocol):
+    """A bounded subscription to serial samples; close it in ``finally``."""
+
+    async def get(self) -> Sample: ...
+
+    def close(self) -> None: ...
+
+
+class Linked(Protocol):
+    """Something that can be connected or not, and says who it is."""
+
+    @property
+    def connected(self) -> bool: ...
+
+    @property
+    def hello(self) -> Hello | None: ...
+
+    async def wait_connected(self, timeout_s: float | None = None) -> Hello: ...
+
+
+class Movable(Protocol):
+    async def move(
+        self, actuator: Actuator, target_steps: int, *, wait: bool = True,
+        timeout_s: float = 30.0,
+    ) -> None: ...
+
+
+class Slidable(Protocol):
+    """The ``slide`` capability: motorised RFS racks (check ``hello.caps`` before use)."""
+
+    async def slide(
+        self, side: Literal["L", "R", "B"], target_counts: int, *, wait: bool = True,
+        timeout_s: float = 30.0,
+    ) -> None: ...
+
+
+class Readable(Protocol):
+    def subscribe_samples(self, maxsize: int = 1024) -> SampleStream: ...
+
+
+class TrialRig(Linked, Movable, Slidable, Readable, Protocol):
+    """Everything a trial does with the rig."""
+
+
+class JointObservation(Protocol):
+    """What a camera returns for a step: averaged joints or the reason it has none.
+
+    ``joints_mm`` is (5, 2) in the tool frame (rows joint 1..5, columns x, y) or ``None``;
+    ``spread_mm`` one spread per joint; ``flag`` empty when the frames were all good.
+    """
+
+    @property
+    def joints_mm(self) -> Sequence[Sequence[float]] | None: ...
+
+    @property
+    def spread_mm(self) -> Sequence[float] | None: ...
+
+    @property
+    def n_frames(self) -> int: ...
+
+    @property
+    def flag(self) -> str: ...
+
+
+class GroundTruthSource(Protocol):
+    """A camera that averages ``n_frames`` frames into joint positions."""
+
+    async def collect(self, n_frames: int, timeout_s: float) -> JointObservation: ...
+
+
+class EventSink(Protocol):
+    """The hub: ``publish(topic, payload)``, fanned out to ``/ws/events``."""
+
+    def publish(self, topic: str, payload: dict[str, Any]) -> None: ...

@@ -1,0 +1,94 @@
+"""The trial (and campaign) state machine as a written transition table.
+
+=============  ==========  =============  =============================================
+from           event       to             when
+=============  ==========  =============  =============================================
+queued         start       running        the queue reaches it
+queued         abort       aborted        aborted before it started
+queued         interrupt   interrupted    the daemon stopped before it started
+running        pause       paused         a pause request, applied at a step boundary
+running        link_lost   paused         the rig link dropped (resumes by itself)
+running        complete    completed      every row committed
+running        abort       aborted        an abort request, or an e-stop
+running        fail        failed         a DONE that never came after retries, ...
+running        interrupt   interrupted    the daemon stopped mid-trial
+paused         resume      running        a resume request, or the link came back
+paused         abort       aborted        an abort request
+paused         fail        failed         a fault while paused
+paused         interrupt   interrupted    the daemon stopped while paused
+interrupted    requeue     queued         resume: continue from the last committed row
+interrupted    abort       aborted        give up on it
+=============  ==========  =============  =============================================
+
+``completed``, ``aborted`` and ``failed`` are final. Every state but ``queued``, ``running`` and
+``completed`` carries a reason.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Literal
+
+
+class TrialState(StrEnum):
+    QUEUED = "queued"
+    RUNNING = "running"
+    PAUSED = "paused"
+    COMPLETED = "completed"
+    ABORTED = "aborted"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
+Event = Literal[
+    "start", "pause", "link_lost", "resume", "complete", "abort", "fail", "interrupt", "requeue"
+]
+
+S = TrialState
+TRANSITIONS: dict[tuple[TrialState, Event], TrialState] = {
+    (S.QUEUED, "start"): S.RUNNING,
+    (S.QUEUED, "abort"): S.ABORTED,
+    (S.QUEUED, "interrupt"): S.INTERRUPTED,
+    (S.RUNNING, "pause"): S.PAUSED,
+    (S.RUNNING, "link_lost"): S.PAUSED,
+    (S.RUNNING, "complete"): S.COMPLETED,
+    (S.RUNNING, "abort"): S.ABORTED,
+    (S.RUNNING, "fail"): S.FAILED,
+    (S.RUNNING, "interrupt"): S.INTERRUPTED,
+    (S.PAUSED, "resume"): S.RUNNING,
+    (S.PAUSED, "abort"): S.ABORTED,
+    (S.PAUSED, "fail"): S.FAILED,
+    (S.PAUSED, "interrupt"): S.INTERRUPTED,
+    (S.INTERRUPTED, "requeue"): S.QUEUED,
+    (S.INTERRUPTED, "abort"): S.ABORTED,
+}
+
+FINAL_STATES: frozenset[TrialState] = frozenset({S.COMPLETED, S.ABORTED, S.FAILED})
+END_STATES: frozenset[TrialState] = FINAL_STATES | {S.INTERRUPTED}
+LIVE_STATES: frozenset[TrialState] = frozenset({S.QUEUED, S.RUNNING, S.PAUSED})
+
+
+class InvalidTransition(Exception):
+    """The event is impossible in the current state (the API answers 409)."""
+
+    def __init__(self, what: str, state: TrialState, event: Event) -> None:
+        allowed = sorted(e for (s, e) in TRANSITIONS if s == state)
+        super().__init__(
+            f"cannot {event} {what}: it is {state.value}"
+            + (f" (possible: {', '.join(allowed)})" if allowed else " (final)")
+        )
+        self.state = state
+        self.event = event
+
+
+def next_state(state: TrialState | str, event: Event, what: str = "the trial") -> TrialState:
+    """The state ``event`` leads to from ``state``; raises :class:`InvalidTransition`."""
+    current = TrialState(state)
+    try:
+        return TRANSITIONS[(current, event)]
+    except KeyError:
+        raise InvalidTransition(what, current, event) from None
+
+
+def can(state: TrialState | str, event: Event) -> bool:
+    return (TrialState(state), event) in TRANSITIONS
