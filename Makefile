@@ -1,0 +1,51 @@
+# CDMSense: `make run` starts the daemon on the digital twin; `make test` checks everything.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+HOST   ?= 127.0.0.1
+PORT   ?= 8000
+CAMERA ?= sim
+
+.DEFAULT_GOAL := help
+.PHONY: help run test lint typecheck pytest fast bench model soak clean docs-plots
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+
+# Stamps make the installs incremental: pip only runs again when pyproject.toml changes.
+$(VENV)/.run-installed: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e .
+	@touch $@
+
+$(VENV)/.dev-installed: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[dev,train]'
+	@touch $@ $(VENV)/.run-installed
+
+run: $(VENV)/.run-installed ## start the daemon on the simulated rig with the shipped model
+	$(BIN)/cdmsense serve --rig sim --camera $(CAMERA) --host $(HOST) --port $(PORT)
+
+test: $(VENV)/.dev-installed lint typecheck pytest ## install dev+train extras, lint, type-check, run every test
+
+lint: $(VENV)/.dev-installed ## ruff, import layers, hadolint
+	$(BIN)/ruff check daemon tests bench scripts
+	$(BIN)/lint-imports
+	$(BIN)/hadolint Dockerfile
+
+typecheck: $(VENV)/.dev-installed ## mypy --strict on the package
+	$(BIN)/mypy
+
+pytest: $(VENV)/.dev-installed
+	$(BIN)/pytest
+
+fast: $(VENV)/.dev-installed ## the tests without the slow end-to-end ones
+	$(BIN)/pytest -m "not slow"
+
+docs-plots: $(VENV)/.dev-installed ## regenerate the figures under docs/img
+	$(BIN)/python scripts/plot_simulator.py
+
+clean: ## remove the virtual environment and caches
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -1,0 +1,56 @@
+"""Prometheus metrics, read from the services' own counters at scrape time (no globals)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from prometheus_client import CollectorRegistry
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.registry import Collector
+
+from cdmsense.rig.link import LinkCounters
+from cdmsense.service import Services
+
+_COUNTER_HELP = {
+    "lines_good": "protocol lines received and understood",
+    "samples": "samples received",
+    "bad_crc": "lines dropped for a CRC mismatch",
+    "unparseable": "lines dropped as unparseable",
+    "seq_gaps": "gaps in the sample sequence",
+    "samples_missed": "samples missing in sequence gaps",
+    "reconnects": "reconnections after a lost link",
+    "connects": "successful connections",
+    "commands_sent": "commands sent to the firmware",
+    "command_errors": "commands the firmware refused",
+    "command_timeouts": "commands with no ACK or DONE in time",
+    "device_events": "EVT lines from the firmware",
+    "firmware_resets": "firmware restarts seen while connected",
+}
+
+
+class ServicesCollector(Collector):
+    def __init__(self, services: Services) -> None:
+        self._services = services
+
+    def collect(self) -> Iterator[Metric]:
+        rig = self._services.rig
+        for name in LinkCounters.__slots__:
+            family = CounterMetricFamily(f"cdmsense_rig_{name}", _COUNTER_HELP.get(name, name))
+            family.add_metric([], float(getattr(rig.counters, name)))
+            yield family
+        connected = GaugeMetricFamily("cdmsense_rig_connected", "1 when the rig link is up")
+        connected.add_metric([], 1.0 if rig.connected else 0.0)
+        yield connected
+        clients = GaugeMetricFamily("cdmsense_event_clients", "connected /ws/events clients")
+        clients.add_metric([], float(self._services.hub.subscriber_count))
+        yield clients
+        for part in (self._services.camera, self._services.estimator, self._services.trials):
+            collect = getattr(part, "collect_metrics", None)
+            if collect is not None:
+                yield from collect()
+
+
+def build_registry(services: Services) -> CollectorRegistry:
+    registry = CollectorRegistry(auto_describe=False)
+    registry.register(ServicesCollector(services))
+    return registry

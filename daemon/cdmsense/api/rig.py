@@ -1,0 +1,120 @@
+"""Manual control of the rig: move, e-stop, zero, sample rate, rack slide."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, HTTPException, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.protocol import MAX_RATE_HZ, MAX_TARGET_STEPS, MIN_RATE_HZ, MIN_TARGET_STEPS
+from cdmsense.rig.errors import CommandRejected, CommandTimeout, LinkDown, MotionInterrupted, RigError
+
+StrictSteps = Annotated[int, Field(strict=True, ge=MIN_TARGET_STEPS, le=MAX_TARGET_STEPS)]
+
+
+class MoveRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    actuator: Literal["A", "B"] = Field(description="A bends positive, B negative")
+    target: StrictSteps = Field(description="absolute target, steps (0..1440)")
+    wait: bool = Field(False, description="answer only when the firmware reports DONE")
+    timeout_s: Annotated[float, Field(gt=0, le=120)] = 30.0
+
+
+class SlideRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    side: Literal["L", "R", "B"]
+    target: Annotated[int, Field(strict=True, ge=-(2**31), le=2**31 - 1)] = Field(
+        description="absolute rack position, encoder counts"
+    )
+    wait: bool = False
+
+
+class RateRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    hz: Annotated[int, Field(strict=True, ge=MIN_RATE_HZ, le=MAX_RATE_HZ)] = Field(
+        description="sample rate, Hz (1..500)"
+    )
+
+
+class CommandResult(BaseModel):
+    ok: bool = True
+    command: str
+
+
+def rig_error(exc: RigError) -> HTTPException:
+    """A rig fault as an HTTP answer that says what went wrong."""
+    if isinstance(exc, LinkDown):
+        return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc))
+    if isinstance(exc, CommandRejected):
+        return HTTPException(status.HTTP_409_CONFLICT, str(exc))
+    if isinstance(exc, CommandTimeout):
+        return HTTPException(status.HTTP_504_GATEWAY_TIMEOUT, str(exc))
+    if isinstance(exc, MotionInterrupted):
+        return HTTPException(status.HTTP_409_CONFLICT, str(exc))
+    return HTTPException(status.HTTP_502_BAD_GATEWAY, str(exc))
+
+
+RIG_ERRORS: dict[int | str, dict[str, str]] = {
+    401: {"description": "no access token"},
+    403: {"description": "wrong access token"},
+    409: {"description": "the firmware refused the command, or the motion was interrupted"},
+    503: {"description": "the rig is not connected"},
+    504: {"description": "no answer from the rig in time"},
+}
+
+
+def router() -> APIRouter:
+    api = APIRouter(prefix="/api/rig", tags=["rig"], dependencies=[TokenDep], responses=RIG_ERRORS)
+
+    @api.post("/move", response_model=CommandResult)
+    async def move(body: MoveRequest, services: ServicesDep) -> CommandResult:
+        """Move one actuator to an absolute target in steps (bounded 0..1440)."""
+        try:
+            await services.rig.move(body.actuator, body.target, wait=body.wait,
+                                    timeout_s=body.timeout_s)
+        except RigError as exc:
+            raise rig_error(exc) from exc
+        return CommandResult(command=f"MOVE {body.actuator} {body.target}")
+
+    @api.post("/stop", response_model=CommandResult)
+    async def stop(services: ServicesDep) -> CommandResult:
+        """E-stop: stop both actuators now. Always accepted while the rig is connected."""
+        try:
+            await services.rig.stop()
+        except RigError as exc:
+            raise rig_error(exc) from exc
+        return CommandResult(command="STOP")
+
+    @api.post("/zero", response_model=CommandResult)
+    async def zero(services: ServicesDep) -> CommandResult:
+        """Zero both encoders."""
+        try:
+            await services.rig.zero()
+        except RigError as exc:
+            raise rig_error(exc) from exc
+        return CommandResult(command="ZERO")
+
+    @api.post("/rate", response_model=CommandResult)
+    async def rate(body: RateRequest, services: ServicesDep) -> CommandResult:
+        """Set the firmware's sample rate in Hz."""
+        try:
+            await services.rig.set_rate(body.hz)
+        except RigError as exc:
+            raise rig_error(exc) from exc
+        return CommandResult(command=f"RATE {body.hz}")
+
+    @api.post("/slide", response_model=CommandResult)
+    async def slide(body: SlideRequest, services: ServicesDep) -> CommandResult:
+        """Move the RFS rack(s) to an encoder count (firmware with the `slide` capability)."""
+        try:
+            await services.rig.slide(body.side, body.target, wait=body.wait)
+        except RigError as exc:
+            raise rig_error(exc) from exc
+        return CommandResult(command=f"SLIDE {body.side} {body.target}")
+
+    return api

@@ -1,0 +1,74 @@
+"""Daemon settings: every option reads ``CDMSENSE_<NAME>`` from the environment too."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+# The RFS tip depth for sections 1..5 (mm): the centres of notches 5, 10, 15, 20 and 25 of the
+# 26 over 102.14 mm, where the red markers of joints 1..5 sit. A real rig sets its own.
+DEFAULT_SECTION_DEPTHS_MM = tuple(round((n - 0.5) * 102.14 / 26, 3) for n in (5, 10, 15, 20, 25))
+
+
+def default_data_dir() -> Path:
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "cdmsense"
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """Configuration of ``cdmsense serve``; command-line options override the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="CDMSENSE_", extra="forbid")
+
+    host: str = Field("127.0.0.1", description="address to bind; loopback unless told otherwise")
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    rig: str = Field("sim", description="'sim' (the twin behind a pty), a device path or a URL")
+    camera: str = Field("none", description="'sim', 'none', a device index or a URL")
+    model: Path | None = Field(None, description="ONNX model to load at start")
+    data_dir: Path = Field(default_factory=default_data_dir)
+    web_dir: Path = REPO_ROOT / "web"
+    models_dir: Path = REPO_ROOT / "models"
+    token: SecretStr | None = Field(None, description="access token; generated when unset")
+    allowed_hosts: list[str] = Field(default_factory=list, description="extra Host names")
+    allowed_origins: list[str] = Field(default_factory=list, description="extra WS Origins")
+    baudrate: int = 115200
+    sample_rate_hz: Annotated[int, Field(ge=1, le=500)] = 20
+    mm_per_count: Annotated[float, Field(gt=0)] = 0.02
+    section_depths_mm: tuple[float, float, float, float, float] = DEFAULT_SECTION_DEPTHS_MM
+    slide_tolerance_mm: Annotated[float, Field(gt=0)] = 0.5
+    auto_resume: bool = True
+    sim_seed: int = 0
+    sim_time_scale: Annotated[float, Field(gt=0, le=1000)] = 1.0
+    log_level: str = "info"
+    max_body_bytes: Annotated[int, Field(gt=0)] = 16 * 1024 * 1024
+
+    @field_validator("log_level")
+    @classmethod
+    def _level(cls, value: str) -> str:
+        if value.lower() not in ("critical", "error", "warning", "info", "debug"):
+            raise ValueError("log_level must be one of critical, error, warning, info, debug")
+        return value.lower()
+
+    @property
+    def loopback_only(self) -> bool:
+        return is_loopback(self.host)
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "cdmsense.sqlite3"

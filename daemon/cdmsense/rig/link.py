@@ -1,0 +1,470 @@
+"""The rig link: owns the serial port, speaks protocol v1, reconnects, counts what goes wrong.
+
+One :class:`RigLink` per rig. :meth:`RigLink.run` is its connection loop, run by the daemon's
+supervisor: open the port, wait for HELLO (an Arduino resets when its port is opened), then read
+lines, answer commands and send a PING heartbeat, until the port goes away; then back off and
+try again. Commands can be sent from any task while the link is up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+from cdmsense import protocol as p
+from cdmsense.bus import Broadcast, Subscription
+from cdmsense.rig.errors import CommandRejected, CommandTimeout, LinkDown, MotionInterrupted
+from cdmsense.rig.port import Port, PortClosed, PortOpener
+
+log = logging.getLogger(__name__)
+
+_ID_WRAP = 2**31 - 1
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """What the link has seen since the daemon started (Prometheus counters are built on it)."""
+
+    lines_good: int = 0
+    samples: int = 0
+    bad_crc: int = 0
+    unparseable: int = 0
+    seq_gaps: int = 0
+    samples_missed: int = 0
+    reconnects: int = 0
+    connects: int = 0
+    commands_sent: int = 0
+    command_errors: int = 0
+    command_timeouts: int = 0
+    device_events: int = 0
+    firmware_resets: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class LinkEvent:
+    """A change in the link's state, or an event the firmware sent (``EVT``)."""
+
+    kind: Literal["connected", "lost", "device_event", "firmware_reset"]
+    detail: str = ""
+    t: float = field(default_factory=time.time)
+
+
+@dataclass(frozen=True, slots=True)
+class LinkTiming:
+    """How patient the link is; defaults suit a real Arduino at 115200 baud."""
+
+    hello_timeout_s: float = 4.0
+    hello_retry_s: float = 0.5
+    ack_timeout_s: float = 1.0
+    ping_interval_s: float = 0.5
+    stale_after_s: float = 3.0
+    backoff_initial_s: float = 0.1
+    backoff_max_s: float = 1.0
+
+
+class RigLink:
+    """Protocol v1 over a :class:`~cdmsense.rig.port.Port` made fresh by ``opener`` per attempt."""
+
+    def __init__(self, opener: PortOpener, timing: LinkTiming | None = None) -> None:
+        self.opener = opener
+        self.timing = timing or LinkTiming()
+        self.counters = LinkCounters()
+        self.hello: p.Hello | None = None
+        self.latest_sample: p.Sample | None = None
+        self.last_error: str = ""
+        self._port: Port | None = None
+        self._connected = asyncio.Event()
+        self._next_id = 0
+        self._acks: dict[int, asyncio.Future[p.Ack]] = {}
+        self._dones: dict[int, asyncio.Future[None]] = {}
+        self._motion_by_actuator: dict[str, int] = {}
+        self._last_seq: int | None = None
+        self._last_line_at = 0.0
+        self._hello_seen = asyncio.Event()
+        self._samples: Broadcast[p.Sample] = Broadcast()
+        self._events: Broadcast[LinkEvent] = Broadcast()
+        self.connected_since: float | None = None
+
+    # --- public state -----------------------------------------------------------------------
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    @property
+    def caps(self) -> frozenset[str]:
+        return frozenset(self.hello.caps) if self.hello else frozenset()
+
+    def subscribe_samples(self, maxsize: int = 1024) -> Subscription[p.Sample]:
+        return self._samples.subscribe(maxsize)
+
+    def subscribe_events(self, maxsize: int = 256) -> Subscription[LinkEvent]:
+        return self._events.subscribe(maxsize)
+
+    async def wait_connected(self, timeout_s: float | None = None) -> p.Hello:
+        """Wait until the link is up and the firmware has said HELLO."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._connected.wait()
+        except TimeoutError:
+            raise LinkDown(
+                f"rig at {self.opener.description} not connected after {timeout_s} s"
+                + (f" ({self.last_error})" if self.last_error else "")
+            ) from None
+        assert self.hello is not None
+        return self.hello
+
+    def status(self) -> dict[str, object]:
+        """A JSON-ready summary for ``/api/status``."""
+        sample = self.latest_sample
+        return {
+            "port": self.opener.description,
+            "connected": self.connected,
+            "connected_since": self.connected_since,
+            "hello": None
+            if self.hello is None
+            else {
+                "name": self.hello.name,
+                "fw_version": self.hello.fw_version,
+                "protocol": self.hello.protocol,
+                "caps": list(self.hello.caps),
+            },
+            "last_error": self.last_error,
+            "counters": {k: getattr(self.counters, k) for k in LinkCounters.__slots__},
+            "latest_sample": None
+            if sample is None
+            else {
+                "seq": sample.seq,
+                "t_ms": sample.t_ms,
+                "rl": sample.rl,
+                "rr": sample.rr,
+                "el_counts": sample.el,
+                "er_counts": sample.er,
+                "ma_steps": sample.ma,
+                "mb_steps": sample.mb,
+                "flags": sample.flags,
+                "moving": sample.moving,
+                "estopped": sample.estopped,
+                "watchdog_tripped": sample.watchdog_tripped,
+            },
+        }
+
+    # --- commands -----------------------------------------------------------------------------
+
+    async def move(
+        self,
+        actuator: Literal["A", "B"],
+        target_steps: int,
+        *,
+        wait: bool = True,
+        timeout_s: float = 30.0,
+    ) -> None:
+        """Move an actuator to an absolute target (0..1440 steps); with ``wait``, until DONE."""
+        if actuator not in ("A", "B"):
+            raise ValueError(f"actuator must be 'A' or 'B', not {actuator!r}")
+        if not p.MIN_TARGET_STEPS <= target_steps <= p.MAX_TARGET_STEPS:
+            raise ValueError(
+                f"target {target_steps} steps is outside "
+                f"{p.MIN_TARGET_STEPS}..{p.MAX_TARGET_STEPS} steps"
+            )
+        ident = self._new_id()
+        await self._motion(p.Move(ident, actuator, target_steps), actuator, wait, timeout_s)
+
+    async def slide(
+        self,
+        side: Literal["L", "R", "B"],
+        target_counts: int,
+        *,
+        wait: bool = True,
+        timeout_s: float = 30.0,
+    ) -> None:
+        """Move the RFS rack(s) to an absolute encoder count (needs the ``slide`` capability)."""
+        if side not in ("L", "R", "B"):
+            raise ValueError(f"side must be 'L', 'R' or 'B', not {side!r}")
+        if "slide" not in self.caps:
+            raise CommandRejected("SLIDE", "the firmware has no 'slide' capability")
+        ident = self._new_id()
+        await self._motion(p.Slide(ident, side, target_counts), f"rack{side}", wait, timeout_s)
+
+    async def stop(self) -> None:
+        """E-stop both actuators. Sent at once, ahead of anything else; waits for its ACK."""
+        ident = self._new_id()
+        await self._command(p.Stop(ident), "STOP")
+
+    async def zero(self) -> None:
+        """Zero both encoders."""
+        await self._command(p.Zero(self._new_id()), "ZERO")
+
+    async def set_rate(self, hz: int) -> None:
+        """Set the firmware's sample rate (1..500 Hz)."""
+        if not p.MIN_RATE_HZ <= hz <= p.MAX_RATE_HZ:
+            raise ValueError(f"rate {hz} Hz is outside {p.MIN_RATE_HZ}..{p.MAX_RATE_HZ} Hz")
+        await self._command(p.Rate(self._new_id(), hz), f"RATE {hz}")
+
+    async def ping(self) -> None:
+        await self._command(p.Ping(self._new_id()), "PING")
+
+    # --- connection loop ----------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Connect, serve, and reconnect with back-off, forever (until cancelled)."""
+        attempt = 0
+        unavailable_logged = False
+        while True:
+            try:
+                port = await self.opener.open()
+            except OSError as exc:
+                self.last_error = f"cannot open {self.opener.description}: {exc}"
+                if not unavailable_logged:
+                    log.warning("rig %s unavailable: %s; retrying with back-off",
+                                self.opener.description, exc)
+                    unavailable_logged = True
+            else:
+                try:
+                    await self._session(port)
+                except (OSError, TimeoutError, LinkDown) as exc:
+                    self.last_error = str(exc) or type(exc).__name__
+                finally:
+                    was_connected = self.connected
+                    await self._teardown(port)
+                if was_connected:
+                    attempt = 0
+                    unavailable_logged = True  # the loss is logged here, once
+                    self._events.publish(LinkEvent("lost", self.last_error))
+                    log.warning("rig %s lost: %s", self.opener.description, self.last_error)
+            delay = min(self.timing.backoff_max_s, self.timing.backoff_initial_s * 2**attempt)
+            attempt = min(attempt + 1, 16)
+            await asyncio.sleep(delay)
+
+    async def _session(self, port: Port) -> None:
+        """Serve one open port until it fails; raises what ended it."""
+        self._port = port
+        self._decoder = p.LineDecoder("device")
+        self._hello_seen.clear()
+        self._last_seq = None
+        self._last_line_at = time.monotonic()
+        reader = asyncio.create_task(self._read_loop(port), name="rig-reader")
+        tasks: set[asyncio.Task[None]] = {reader}
+        try:
+            handshake = asyncio.create_task(self._handshake(), name="rig-handshake")
+            tasks.add(handshake)
+            await _first_completed(tasks)
+            tasks.discard(handshake)
+            self.counters.connects += 1
+            if self.counters.connects > 1:
+                self.counters.reconnects += 1
+            self.connected_since = time.time()
+            self._connected.set()
+            assert self.hello is not None
+            log.info(
+                "rig %s connected: %s firmware %s, protocol %d, caps %s",
+                self.opener.description, self.hello.name, self.hello.fw_version,
+                self.hello.protocol, "+".join(self.hello.caps) or "none",
+            )
+            self._events.publish(LinkEvent("connected", self.hello.name))
+            tasks.add(asyncio.create_task(self._heartbeat(), name="rig-heartbeat"))
+            await _first_completed(tasks)
+            raise LinkDown(f"link to {self.opener.description} ended")
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    async def _handshake(self) -> None:
+        deadline = time.monotonic() + self.timing.hello_timeout_s
+        # Give a freshly reset board a moment to boot and greet us before asking.
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(self.timing.hello_retry_s):
+                await self._hello_seen.wait()
+        while not self._hello_seen.is_set():
+            if time.monotonic() >= deadline:
+                raise LinkDown(
+                    f"no HELLO from {self.opener.description} within "
+                    f"{self.timing.hello_timeout_s} s"
+                )
+            await self._write(p.encode(p.HelloRequest()))
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self.timing.hello_retry_s):
+                    await self._hello_seen.wait()
+        assert self.hello is not None
+        if self.hello.protocol != p.PROTOCOL_VERSION:
+            raise LinkDown(
+                f"{self.opener.description} speaks protocol {self.hello.protocol}, "
+                f"this daemon speaks {p.PROTOCOL_VERSION}"
+            )
+
+    async def _read_loop(self, port: Port) -> None:
+        while True:
+            data = await port.read()
+            for item in self._decoder.feed(data):
+                self._dispatch(item)
+
+    async def _heartbeat(self) -> None:
+        while True:
+            await asyncio.sleep(self.timing.ping_interval_s)
+            if time.monotonic() - self._last_line_at > self.timing.stale_after_s:
+                raise LinkDown(
+                    f"{self.opener.description} silent for {self.timing.stale_after_s} s"
+                )
+            await self._write(p.encode(p.Ping(self._new_id())))
+
+    async def _teardown(self, port: Port) -> None:
+        self._connected.clear()
+        self._port = None
+        self.connected_since = None
+        with contextlib.suppress(OSError):
+            await port.close()
+        lost = LinkDown(f"link to {self.opener.description} lost: {self.last_error}")
+        for fut in [*self._acks.values(), *self._dones.values()]:
+            if not fut.done():
+                fut.set_exception(lost)
+        self._acks.clear()
+        self._dones.clear()
+        self._motion_by_actuator.clear()
+
+    # --- incoming -----------------------------------------------------------------------------
+
+    def _dispatch(self, item: p.DeviceMessage | p.HostMessage | p.LineError) -> None:
+        if isinstance(item, p.LineError):
+            if item.kind == "crc":
+                self.counters.bad_crc += 1
+            else:
+                self.counters.unparseable += 1
+            return
+        self._last_line_at = time.monotonic()
+        self.counters.lines_good += 1
+        match item:
+            case p.Sample():
+                self._on_sample(item)
+            case p.Ack(ident):
+                fut = self._acks.pop(ident, None)
+                if fut is not None and not fut.done():
+                    fut.set_result(item)
+            case p.Done(ident):
+                done = self._dones.pop(ident, None)
+                if done is not None and not done.done():
+                    done.set_result(None)
+            case p.Event(kind, detail):
+                self.counters.device_events += 1
+                if kind in ("ESTOP", "WATCHDOG", "RESET"):
+                    self._interrupt_motions(f"{kind} {detail}".strip())
+                self._events.publish(LinkEvent("device_event", f"{kind} {detail}".strip()))
+            case p.Hello():
+                self._on_hello(item)
+            case _:
+                self.counters.unparseable += 1  # a host message echoed back: not ours to obey
+
+    def _on_sample(self, sample: p.Sample) -> None:
+        self.counters.samples += 1
+        if self._last_seq is not None:
+            expected = (self._last_seq + 1) % p.SEQ_MODULUS
+            if sample.seq != expected:
+                self.counters.seq_gaps += 1
+                self.counters.samples_missed += (sample.seq - expected) % p.SEQ_MODULUS
+        self._last_seq = sample.seq
+        self.latest_sample = sample
+        self._samples.publish(sample)
+
+    def _on_hello(self, hello: p.Hello) -> None:
+        rebooted = self._connected.is_set()
+        self.hello = hello
+        self._last_seq = None
+        self._hello_seen.set()
+        if rebooted:
+            # An unsolicited HELLO while connected means the board restarted under us.
+            self.counters.firmware_resets += 1
+            self._interrupt_motions("firmware reset")
+            log.warning("rig %s: firmware restarted (HELLO while connected)",
+                        self.opener.description)
+            self._events.publish(LinkEvent("firmware_reset", hello.name))
+
+    def _interrupt_motions(self, why: str) -> None:
+        for fut in self._dones.values():
+            if not fut.done():
+                fut.set_exception(MotionInterrupted(f"motion interrupted by {why}"))
+        self._dones.clear()
+        self._motion_by_actuator.clear()
+
+    # --- outgoing -----------------------------------------------------------------------------
+
+    def _new_id(self) -> int:
+        self._next_id = self._next_id % _ID_WRAP + 1
+        return self._next_id
+
+    async def _write(self, data: bytes) -> None:
+        port = self._port
+        if port is None:
+            raise LinkDown(f"rig at {self.opener.description} is not connected")
+        await port.write(data)
+
+    async def _command(self, message: p.HostMessage, what: str) -> p.Ack:
+        if not self.connected:
+            raise LinkDown(f"cannot send {what}: rig at {self.opener.description} not connected")
+        ident = getattr(message, "id")  # noqa: B009 - every command carries an id
+        fut: asyncio.Future[p.Ack] = asyncio.get_running_loop().create_future()
+        self._acks[ident] = fut
+        try:
+            self.counters.commands_sent += 1
+            await self._write(p.encode(message))
+            try:
+                async with asyncio.timeout(self.timing.ack_timeout_s):
+                    ack = await fut
+            except TimeoutError:
+                self.counters.command_timeouts += 1
+                raise CommandTimeout(
+                    f"no ACK for {what} (id {ident}) from {self.opener.description} "
+                    f"within {self.timing.ack_timeout_s} s"
+                ) from None
+        except PortClosed as exc:
+            raise LinkDown(f"link lost while sending {what}: {exc}") from exc
+        finally:
+            self._acks.pop(ident, None)
+        if not ack.ok:
+            self.counters.command_errors += 1
+            raise CommandRejected(what, ack.reason)
+        return ack
+
+    async def _motion(
+        self, message: p.Move | p.Slide, channel: str, wait: bool, timeout_s: float
+    ) -> None:
+        what = p.body_of(message)
+        done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._dones[message.id] = done
+        try:
+            await self._command(message, what)
+            previous = self._motion_by_actuator.get(channel)
+            if previous is not None and previous in self._dones:
+                self._dones.pop(previous).set_exception(
+                    MotionInterrupted(f"superseded by {what}")
+                )
+            self._motion_by_actuator[channel] = message.id
+            if not wait:
+                done.cancel()
+                return
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await done
+            except TimeoutError:
+                self.counters.command_timeouts += 1
+                raise CommandTimeout(
+                    f"no DONE for {what} from {self.opener.description} within {timeout_s} s"
+                ) from None
+        finally:
+            self._dones.pop(message.id, None)
+            if self._motion_by_actuator.get(channel) == message.id:
+                del self._motion_by_actuator[channel]
+            if not done.done():
+                done.cancel()
+            elif not done.cancelled():
+                done.exception()  # mark retrieved: an interrupted motion nobody awaited is fine
+
+
+async def _first_completed(tasks: set[asyncio.Task[None]]) -> None:
+    """Wait for the first task to finish; re-raise its error if it failed."""
+    done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    for task in done:
+        task.result()
