@@ -1,0 +1,24 @@
+"""Fixtures shared by the whole suite."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+async def _no_leaked_tasks() -> AsyncIterator[None]:
+    """Fail any test that leaves asyncio tasks running behind it."""
+    yield
+    current = asyncio.current_task()
+    for _ in range(20):  # give cancelled tasks a few loop turns to finish
+        leftovers = [t for t in asyncio.all_tasks() if t is not current and not t.done()]
+        if not leftovers:
+            return
+        await asyncio.sleep(0.01)
+    names = ", ".join(sorted(t.get_name() for t in leftovers))
+    for task in leftovers:
+        task.cancel()
+    pytest.fail(f"test left {len(leftovers)} task(s) running: {names}")
