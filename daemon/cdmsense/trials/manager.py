@@ -1,0 +1,472 @@
+"""The trial manager: the queue, the requests (pause, resume, abort) and campaigns.
+
+One manager per daemon. It owns the state transitions of trials and campaigns (checked against
+:mod:`cdmsense.trials.states`), runs queued trials one after another with a
+:class:`~cdmsense.trials.runner.TrialRunner`, and answers the REST layer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from cdmsense import __version__
+from cdmsense.clock import Clock
+from cdmsense.store.db import Store
+from cdmsense.store.records import CampaignRecord, TrialRecord, TrialRow
+from cdmsense.trials.archive import write_archive
+from cdmsense.trials.ports import EventSink, GroundTruthSource, TrialRig
+from cdmsense.trials.runner import RunnerConfig, TrialControl, TrialRunner
+from cdmsense.trials.spec import CampaignSpec, TrialSpec
+from cdmsense.trials.states import (
+    END_STATES,
+    FINAL_STATES,
+    Event,
+    InvalidTransition,
+    TrialState,
+    next_state,
+)
+
+log = logging.getLogger(__name__)
+
+
+class UnknownTrial(LookupError):
+    """No trial with that id (the API answers 404)."""
+
+
+class UnknownCampaign(LookupError):
+    """No campaign with that id (the API answers 404)."""
+
+
+Identity = Callable[[], dict[str, Any]]
+
+
+class TrialManager:
+    """Queue and control of trials and campaigns.
+
+    Construct it with the store, the rig and (optionally) the camera and the hub; run
+    :meth:`run` under the daemon's supervisor, or :meth:`start` / :meth:`stop` it. Stop it
+    *before* the rig link so a running trial can still return its actuators to 0; it then ends
+    ``interrupted`` and continues from its last row when resumed.
+    """
+
+    def __init__(
+        self,
+        store: Store,
+        rig: TrialRig,
+        *,
+        camera: GroundTruthSource | None = None,
+        hub: EventSink | None = None,
+        config: RunnerConfig | None = None,
+        clock: Clock | None = None,
+        identity: Identity | None = None,
+    ) -> None:
+        self.store = store
+        self.rig = rig
+        self.hub = hub
+        self.config = config or RunnerConfig()
+        self.identity = identity
+        self.runner = TrialRunner(store, rig, transition=self._transition, camera=camera,
+                                  hub=hub, config=self.config, clock=clock, on_row=self._on_row)
+        self._wake = asyncio.Event()
+        self._active: TrialControl | None = None
+        self._worker: asyncio.Task[None] | None = None
+        self._ended: dict[int, asyncio.Event] = {}
+        self._campaign_ended: dict[int, asyncio.Event] = {}
+
+    # --- lifetime -----------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        if self._worker is None or self._worker.done():
+            self._worker = asyncio.create_task(self.run(), name="trial-manager")
+
+    async def stop(self) -> None:
+        """Interrupt the running trial (it returns its actuators to 0), then stop the queue."""
+        worker, self._worker = self._worker, None
+        if worker is None:
+            return
+        worker.cancel("trial manager stopping")
+        with contextlib.suppress(asyncio.CancelledError):
+            await worker
+
+    async def run(self) -> None:
+        """Run queued trials one after another, until cancelled."""
+        while True:
+            trial = self._next_runnable()
+            if trial is None:
+                self._wake.clear()
+                trial = self._next_runnable()
+                if trial is None:
+                    await self._wake.wait()
+                    continue
+            await self._run_one(trial)
+
+    async def _run_one(self, trial: TrialRecord) -> None:
+        control = TrialControl(trial.id)
+        task = asyncio.create_task(self.runner.run(trial, control), name=f"trial-{trial.id}")
+        control.task = task
+        self._active = control
+        try:
+            await asyncio.shield(task)
+        except asyncio.CancelledError:
+            # We are being stopped: interrupt the trial and let it clean up, bounded in time.
+            control.cancel("interrupt", "the daemon stopped during the trial")
+            _, pending = await asyncio.wait({task}, timeout=self.config.shutdown_timeout_s)
+            if pending:
+                log.error("trial %d did not stop within %.0f s", trial.id,
+                          self.config.shutdown_timeout_s)
+                task.cancel()
+            raise
+        finally:
+            self._active = None
+
+    def _next_runnable(self) -> TrialRecord | None:
+        for trial in self.store.trials(states=[TrialState.QUEUED]):
+            if trial.campaign_id is not None:
+                campaign = self.store.campaign(trial.campaign_id)
+                if campaign is not None and campaign.state == TrialState.PAUSED:
+                    continue
+            return trial
+        return None
+
+    # --- transitions --------------------------------------------------------------------------
+
+    def _transition(self, trial_id: int, event: Event, reason: str) -> TrialState:
+        record = self._trial(trial_id)
+        new = next_state(record.state, event, f"trial {trial_id}")
+        self.store.set_trial_state(trial_id, new, reason, started=event == "start",
+                                   ended=new in END_STATES)
+        if self.hub is not None:
+            self.hub.publish("trial.state", {
+                "trial_id": trial_id, "state": new.value, "reason": reason, "event": event,
+                "campaign_id": record.campaign_id})
+        if new in END_STATES:
+            ended = self._ended.pop(trial_id, None)
+            if ended is not None:
+                ended.set()
+        if record.campaign_id is not None:
+            self._campaign_follows(record.campaign_id, trial_id, event, new, reason)
+        if new in END_STATES or new == TrialState.QUEUED:
+            self._wake.set()
+        return new
+
+    def _campaign_transition(self, campaign_id: int, event: Event, reason: str) -> TrialState:
+        record = self._campaign(campaign_id)
+        new = next_state(record.state, event, f"campaign {campaign_id}")
+        self.store.set_campaign_state(campaign_id, new, reason, started=event == "start",
+                                      ended=new in END_STATES)
+        if self.hub is not None:
+            self.hub.publish("campaign.state", {"campaign_id": campaign_id, "state": new.value,
+                                                "reason": reason, "event": event})
+        if new in END_STATES:
+            ended = self._campaign_ended.pop(campaign_id, None)
+            if ended is not None:
+                ended.set()
+        return new
+
+    def _campaign_follows(self, campaign_id: int, trial_id: int, event: Event,
+                          trial_state: TrialState, reason: str) -> None:
+        campaign = self._campaign(campaign_id)
+        state = TrialState(campaign.state)
+        if event == "start" and state == TrialState.QUEUED:
+            self._campaign_transition(campaign_id, "start", "")
+            self._record_identity(campaign_id)
+        if trial_state == TrialState.COMPLETED:
+            trials = self.store.trials(campaign_id=campaign_id)
+            if all(t.state == TrialState.COMPLETED for t in trials) and state in (
+                    TrialState.RUNNING, TrialState.PAUSED):
+                if state == TrialState.PAUSED:
+                    self._campaign_transition(campaign_id, "resume", "")
+                self._campaign_transition(campaign_id, "complete",
+                                          f"all {len(trials)} trials completed")
+            self._publish_campaign_progress(campaign_id)
+        elif trial_state in (TrialState.FAILED, TrialState.ABORTED, TrialState.INTERRUPTED):
+            if state in FINAL_STATES or state == TrialState.INTERRUPTED:
+                return
+            campaign_event: Event = {TrialState.FAILED: "fail", TrialState.ABORTED: "abort",
+                                     TrialState.INTERRUPTED: "interrupt"}[trial_state]  # type: ignore[assignment]
+            why = f"trial {trial_id} {trial_state.value}: {reason}"
+            if state == TrialState.QUEUED and campaign_event == "fail":
+                campaign_event = "abort"
+            # The campaign ends first, so the trials it takes along do not recurse into it.
+            self._campaign_transition(campaign_id, campaign_event, why)
+            trial_event: Event = "interrupt" if campaign_event == "interrupt" else "abort"
+            for other in self.store.trials(campaign_id=campaign_id,
+                                           states=[TrialState.QUEUED]):
+                self._transition(other.id, trial_event, f"campaign {campaign_id} stopped: {why}")
+
+    def _record_identity(self, campaign_id: int) -> None:
+        identity: dict[str, Any] = {"software": {"name": "cdmsense", "version": __version__}}
+        hello = self.rig.hello
+        if hello is not None:
+            identity["hello"] = {"name": hello.name, "fw_version": hello.fw_version,
+                                 "protocol": hello.protocol, "caps": list(hello.caps)}
+        identity["conversion"] = {"mm_per_count": self.config.mm_per_count,
+                                  "section_depths_mm": list(self.config.section_depths_mm)}
+        if self.identity is not None:
+            try:
+                identity.update(self.identity())
+            except Exception as exc:
+                log.warning("campaign %d: could not read the rig identity: %s", campaign_id, exc)
+        calibration = self.store.latest_calibration("camera")
+        if calibration is not None:
+            identity.setdefault("calibration", calibration)
+        self.store.set_campaign_identity(campaign_id, identity)
+
+    def _on_row(self, row: TrialRow, done: int) -> None:
+        record = self.store.trial(row.trial_id)
+        if record is not None and record.campaign_id is not None:
+            self._publish_campaign_progress(record.campaign_id)
+
+    def _publish_campaign_progress(self, campaign_id: int) -> None:
+        if self.hub is not None:
+            status = self.campaign_status(campaign_id)
+            self.hub.publish("campaign.progress", {
+                "campaign_id": campaign_id, **status["progress"], "eta_s": status["eta_s"],
+                "current_trial": status["current_trial"]})
+
+    # --- lookups ------------------------------------------------------------------------------
+
+    def _trial(self, trial_id: int) -> TrialRecord:
+        record = self.store.trial(trial_id)
+        if record is None:
+            raise UnknownTrial(f"no trial {trial_id}")
+        return record
+
+    def _campaign(self, campaign_id: int) -> CampaignRecord:
+        record = self.store.campaign(campaign_id)
+        if record is None:
+            raise UnknownCampaign(f"no campaign {campaign_id}")
+        return record
+
+    def _control_for(self, trial_id: int) -> TrialControl | None:
+        control = self._active
+        return control if control is not None and control.trial_id == trial_id else None
+
+    # --- trials -------------------------------------------------------------------------------
+
+    def submit(self, spec: TrialSpec) -> TrialRecord:
+        """Queue a trial; it runs after every trial queued before it."""
+        record = self.store.create_trial(
+            spec.model_dump(mode="json"), section=spec.section, direction=spec.direction,
+            label=spec.label, total_rows=spec.total_rows)
+        self._publish_queued(record)
+        self._wake.set()
+        return record
+
+    def _publish_queued(self, record: TrialRecord) -> None:
+        if self.hub is not None:
+            self.hub.publish("trial.state", {
+                "trial_id": record.id, "state": record.state, "reason": "", "event": "create",
+                "campaign_id": record.campaign_id})
+
+    def trial(self, trial_id: int) -> TrialRecord:
+        return self._trial(trial_id)
+
+    def trials(self) -> list[TrialRecord]:
+        return self.store.trials()
+
+    def pause(self, trial_id: int) -> TrialRecord:
+        """Pause at the next step boundary (a paused trial stays paused: no error)."""
+        record = self._trial(trial_id)
+        state = TrialState(record.state)
+        control = self._control_for(trial_id)
+        if state in (TrialState.RUNNING, TrialState.PAUSED) and control is not None:
+            control.request_pause()
+            return self._trial(trial_id)
+        raise InvalidTransition(f"trial {trial_id}", state, "pause")
+
+    def resume(self, trial_id: int) -> TrialRecord:
+        """Resume a paused trial, cancel a pending pause, or requeue an interrupted trial."""
+        record = self._trial(trial_id)
+        state = TrialState(record.state)
+        control = self._control_for(trial_id)
+        if state in (TrialState.RUNNING, TrialState.PAUSED) and control is not None:
+            control.request_resume()
+        elif state == TrialState.INTERRUPTED:
+            if record.campaign_id is not None:
+                raise InvalidTransition(
+                    f"trial {trial_id} on its own (it belongs to campaign {record.campaign_id}: "
+                    "resume the campaign)", state, "requeue")
+            self._transition(trial_id, "requeue", "resumed: continues from its last row")
+        else:
+            raise InvalidTransition(f"trial {trial_id}", state, "resume")
+        return self._trial(trial_id)
+
+    def abort(self, trial_id: int, reason: str = "aborted by request") -> TrialRecord:
+        """Abort now: the actuators go back to 0 and the trial ends ``aborted``."""
+        record = self._trial(trial_id)
+        state = TrialState(record.state)
+        control = self._control_for(trial_id)
+        if control is not None and state in (TrialState.RUNNING, TrialState.PAUSED):
+            control.cancel("abort", reason)
+        else:
+            self._transition(trial_id, "abort", reason)
+        return self._trial(trial_id)
+
+    async def wait_trial(self, trial_id: int, timeout_s: float | None = None) -> TrialRecord:
+        """Wait until the trial reaches an end state (completed, aborted, failed, interrupted)."""
+        async with asyncio.timeout(timeout_s):
+            while TrialState(self._trial(trial_id).state) not in END_STATES:
+                event = self._ended.setdefault(trial_id, asyncio.Event())
+                await event.wait()
+        return self._trial(trial_id)
+
+    def trial_status(self, trial_id: int) -> dict[str, Any]:
+        record = self._trial(trial_id)
+        return self._status_of(record)
+
+    def _status_of(self, record: TrialRecord) -> dict[str, Any]:
+        control = self._control_for(record.id)
+        remaining = record.total_rows - record.done_rows
+        eta = None
+        mean = self.runner.mean_step_s
+        if mean is not None and TrialState(record.state) not in END_STATES:
+            eta = round(mean * remaining, 3)
+        return {
+            "id": record.id, "state": record.state, "reason": record.reason,
+            "label": record.label, "section": record.section, "direction": record.direction,
+            "progress": {"done": record.done_rows, "total": record.total_rows},
+            "eta_s": eta,
+            "pause_requested": bool(control and control.pause_requested),
+            "activity": control.activity if control is not None else None,
+            "campaign_id": record.campaign_id, "spec": record.spec, "rig": record.rig,
+            "created_at": record.created_at, "started_at": record.started_at,
+            "ended_at": record.ended_at,
+        }
+
+    def status(self) -> dict[str, Any] | None:
+        """The running trial for ``/api/status`` (``None`` when idle)."""
+        control = self._active
+        if control is None:
+            return None
+        record = self.store.trial(control.trial_id)
+        return None if record is None else self._status_of(record)
+
+    # --- campaigns ----------------------------------------------------------------------------
+
+    def submit_campaign(self, spec: CampaignSpec) -> CampaignRecord:
+        """Queue a campaign: all its trials are created now, queued in order."""
+        campaign = self.store.create_campaign(spec.model_dump(mode="json"), label=spec.label)
+        for pos, trial_spec in enumerate(spec.trial_specs()):
+            record = self.store.create_trial(
+                trial_spec.model_dump(mode="json"), section=trial_spec.section,
+                direction=trial_spec.direction, label=trial_spec.label,
+                total_rows=trial_spec.total_rows, campaign_id=campaign.id, campaign_pos=pos)
+            self._publish_queued(record)
+        if self.hub is not None:
+            self.hub.publish("campaign.state", {"campaign_id": campaign.id, "state": "queued",
+                                                "reason": "", "event": "create"})
+        self._wake.set()
+        return campaign
+
+    def campaign(self, campaign_id: int) -> CampaignRecord:
+        return self._campaign(campaign_id)
+
+    def campaigns(self) -> list[CampaignRecord]:
+        return self.store.campaigns()
+
+    def _active_campaign_trial(self, campaign_id: int) -> TrialControl | None:
+        control = self._active
+        if control is None:
+            return None
+        record = self.store.trial(control.trial_id)
+        return control if record is not None and record.campaign_id == campaign_id else None
+
+    def pause_campaign(self, campaign_id: int) -> CampaignRecord:
+        """Pause the campaign's running trial at a step boundary; start no further trial."""
+        record = self._campaign(campaign_id)
+        if record.state == TrialState.PAUSED:
+            return record
+        self._campaign_transition(campaign_id, "pause", "paused by request")
+        control = self._active_campaign_trial(campaign_id)
+        if control is not None:
+            control.request_pause()
+        return self._campaign(campaign_id)
+
+    def resume_campaign(self, campaign_id: int) -> CampaignRecord:
+        record = self._campaign(campaign_id)
+        state = TrialState(record.state)
+        if state == TrialState.PAUSED:
+            self._campaign_transition(campaign_id, "resume", "")
+            control = self._active_campaign_trial(campaign_id)
+            if control is not None:
+                control.request_resume()
+        elif state == TrialState.INTERRUPTED:
+            self._campaign_transition(campaign_id, "requeue", "resumed")
+            for trial in self.store.trials(campaign_id=campaign_id,
+                                           states=[TrialState.INTERRUPTED]):
+                self._transition(trial.id, "requeue", "campaign resumed")
+        elif state == TrialState.RUNNING:
+            control = self._active_campaign_trial(campaign_id)
+            if control is not None:
+                control.request_resume()
+        else:
+            raise InvalidTransition(f"campaign {campaign_id}", state, "resume")
+        self._wake.set()
+        return self._campaign(campaign_id)
+
+    def abort_campaign(self, campaign_id: int, reason: str = "aborted by request"
+                       ) -> CampaignRecord:
+        record = self._campaign(campaign_id)
+        self._campaign_transition(campaign_id, "abort", reason)
+        del record
+        for trial in self.store.trials(campaign_id=campaign_id,
+                                       states=[TrialState.QUEUED, TrialState.INTERRUPTED]):
+            self._transition(trial.id, "abort", f"campaign {campaign_id} aborted")
+        control = self._active_campaign_trial(campaign_id)
+        if control is not None:
+            control.cancel("abort", f"campaign {campaign_id} aborted: {reason}")
+        return self._campaign(campaign_id)
+
+    async def wait_campaign(self, campaign_id: int, timeout_s: float | None = None
+                            ) -> CampaignRecord:
+        async with asyncio.timeout(timeout_s):
+            while TrialState(self._campaign(campaign_id).state) not in END_STATES:
+                event = self._campaign_ended.setdefault(campaign_id, asyncio.Event())
+                await event.wait()
+            # The last trial's cleanup may still be running: wait for it too.
+            control = self._active_campaign_trial(campaign_id)
+            if control is not None and control.task is not None:
+                await asyncio.wait({control.task})
+        return self._campaign(campaign_id)
+
+    def campaign_status(self, campaign_id: int) -> dict[str, Any]:
+        record = self._campaign(campaign_id)
+        trials = self.store.trials(campaign_id=campaign_id)
+        rows_total = sum(t.total_rows for t in trials)
+        rows_done = sum(t.done_rows for t in trials)
+        remaining = sum(t.total_rows - t.done_rows for t in trials
+                        if TrialState(t.state) not in FINAL_STATES)
+        mean = self.runner.mean_step_s
+        eta = None
+        if mean is not None and TrialState(record.state) not in END_STATES:
+            eta = round(mean * remaining, 3)
+        current = next((t.id for t in trials
+                        if t.state in (TrialState.RUNNING, TrialState.PAUSED)), None)
+        return {
+            "id": record.id, "state": record.state, "reason": record.reason,
+            "label": record.label,
+            "progress": {
+                "trials_done": sum(t.state == TrialState.COMPLETED for t in trials),
+                "trials_total": len(trials), "done": rows_done, "total": rows_total},
+            "eta_s": eta, "current_trial": current,
+            "trials": [{"id": t.id, "state": t.state, "reason": t.reason,
+                        "section": t.section, "direction": t.direction, "label": t.label,
+                        "progress": {"done": t.done_rows, "total": t.total_rows}}
+                       for t in trials],
+            "spec": record.spec, "identity": record.identity,
+            "created_at": record.created_at, "started_at": record.started_at,
+            "ended_at": record.ended_at,
+        }
+
+    async def archive(self, campaign_id: int, out: Path) -> Path:
+        """Write the campaign's zip archive to ``out`` (in a thread); returns its path."""
+        self._campaign(campaign_id)
+        return await asyncio.to_thread(write_archive, self.store, campaign_id, out,
+                                       created_at=time.time())
