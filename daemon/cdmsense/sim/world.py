@@ -128,7 +128,8 @@ class TwinWorld:
             [a.remaining_s() for a in self._actuators.values()]
             + [r.remaining_s(self._delta_e_fn(s)) for s, r in self._racks.items()]
         )
-        return self._t + eta
+        # Never "now" while something still moves, so an event loop on this always progresses.
+        return self._t + max(eta, 1e-6)
 
     # --- commands -----------------------------------------------------------------------------
 

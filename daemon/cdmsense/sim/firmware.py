@@ -1,0 +1,278 @@
+"""An emulation of the rig firmware speaking serial protocol v1 (DESIGN §3), without any I/O.
+
+The host's bytes go in through :meth:`TwinFirmware.receive`; :meth:`TwinFirmware.poll` runs the
+firmware up to ``clock.now()`` and returns the bytes it sends; :meth:`TwinFirmware.next_deadline`
+says when it next has something to say (a sample, a DONE, a watchdog trip), so a driver can sleep
+until then. Events are processed in time order: samples are stamped and read at their own
+scheduled times even if the caller polls late, so a ``ManualClock`` gives exact, repeatable data.
+
+Behaviour worth knowing (all of it tested):
+
+- ``HELLO`` at boot and in answer to HELLO; caps ``slide`` when the racks are motorised.
+- ``S`` samples at the configured rate; ``seq`` +1 per sample mod 2^32 from 0 at boot;
+  ``t_ms`` milliseconds since boot mod 2^32; flags bit0 moving, bit1 e-stopped, bit2 watchdog.
+- ``MOVE id,A|B,target``: target outside 0..max_steps -> ``ACK id,ERR,range``; otherwise ACK OK
+  and ``DONE id`` when that actuator reaches the target. A MOVE replaced by another MOVE on the
+  same actuator, or stopped by STOP or by the watchdog, never sends DONE for the old id; a MOVE to
+  where the actuator already is is ACKed and DONE at once. A MOVE clears the e-stop flag.
+- ``STOP id``: always ACK OK (even when still), stops actuators and racks at once, sets flag
+  bit1 until the next MOVE, sends ``EVT ESTOP,host``.
+- ``ZERO id`` zeroes both encoders; ``RATE id,hz`` (1..500, else ERR) reschedules the next sample
+  one new interval from now; ``PING id`` is answered with ACK OK.
+- ``SLIDE id,L|R|B,target`` only with the slide capability (else ``ERR,noslide``); target outside
+  0..max_depth_counts -> ``ERR,range``; DONE when every rack of it is there. A rack that stops at
+  a channel end short of its target sends ``EVT LIMIT,L`` (or R) and no DONE.
+- Lines that fail framing or CRC are counted and otherwise ignored. A line with a good CRC and a
+  parseable id but an unknown command or bad fields gets ``ACK id,ERR,<reason>``.
+- Watchdog: no valid host line for ``watchdog_s`` of device time (counted from boot) stops all
+  motion, sets flag bit2 and sends ``EVT WATCHDOG,silent``; the next valid host line clears it.
+- :meth:`reset` is a reboot: seq and t_ms restart at 0, the rate returns to default, flags and
+  pending commands are cleared, motion stops, HELLO and ``EVT RESET,boot`` are sent. The physical
+  world (bend, rack positions, encoder counts) is kept.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from cdmsense import protocol as p
+from cdmsense.clock import Clock
+from cdmsense.sim.params import TwinParams
+from cdmsense.sim.world import ActuatorName, TwinWorld
+
+MAX_CATCHUP_SAMPLES = 1000  # a poll that is later than this many intervals skips the rest
+
+
+@dataclass(slots=True)
+class FirmwareCounters:
+    """What the firmware counted since boot (kept across :meth:`TwinFirmware.reset`)."""
+
+    bad_crc_lines: int = 0
+    malformed_lines: int = 0
+    commands: int = 0
+    samples_sent: int = 0
+    samples_skipped: int = 0
+    resets: int = 0
+
+
+class TwinFirmware:
+    """The firmware state machine around one :class:`TwinWorld`."""
+
+    def __init__(self, world: TwinWorld, clock: Clock, params: TwinParams) -> None:
+        self.world = world
+        self.params = params
+        self._clock = clock
+        self._decoder = p.LineDecoder(direction="host")
+        self.counters = FirmwareCounters()
+        self._out = bytearray()
+        self._boot(announce_reset=False)
+
+    # --- public -------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Reboot: as if the board were power-cycled (the physical world stays where it is)."""
+        self.counters.resets += 1
+        self._out.clear()
+        self._boot(announce_reset=True)
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the host. Complete lines are acted on at ``clock.now()``."""
+        self._run_until(self._clock.now())
+        for item in self._decoder.feed(data):
+            self._handle(item)
+
+    def poll(self) -> bytes:
+        """Run up to ``clock.now()``; the bytes to send to the host (possibly empty)."""
+        self._run_until(self._clock.now())
+        out = bytes(self._out)
+        self._out.clear()
+        return out
+
+    def next_deadline(self) -> float:
+        """Clock time at which :meth:`poll` will next have output (samples, DONE, watchdog)."""
+        due = [self._next_sample_s]
+        if self._pending_moves or self._pending_slide is not None:
+            due.append(self.world.motion_end_s())
+        if not self._watchdog_tripped:
+            due.append(self._last_host_s + self.params.watchdog_s)
+        return min(due)
+
+    @property
+    def rate_hz(self) -> int:
+        return self._rate_hz
+
+    @property
+    def flags(self) -> int:
+        """The status flags a sample sent now would carry."""
+        flags = 0
+        if self.world.moving:
+            flags |= p.FLAG_MOVING
+        if self._estopped:
+            flags |= p.FLAG_ESTOP
+        if self._watchdog_tripped:
+            flags |= p.FLAG_WATCHDOG
+        return flags
+
+    def hello(self) -> p.Hello:
+        """The identification this firmware sends."""
+        return p.Hello(self.params.firmware_name, self.params.firmware_version,
+                       p.PROTOCOL_VERSION, self.params.caps)
+
+    # --- boot and time ------------------------------------------------------------------------
+
+    def _boot(self, *, announce_reset: bool) -> None:
+        now = self._clock.now()
+        self.world.advance_to(now)
+        self.world.stop()
+        self._boot_s = now
+        self._seq = 0
+        self._rate_hz = self.params.sample_rate_hz
+        self._next_sample_s = now + 1.0 / self._rate_hz
+        self._last_host_s = now
+        self._watchdog_tripped = False
+        self._estopped = False
+        self._pending_moves: dict[ActuatorName, int] = {}
+        self._pending_slide: tuple[int, tuple[str, ...]] | None = None
+        self._decoder = p.LineDecoder(direction="host")
+        self._send(self.hello())
+        if announce_reset:
+            self._send(p.Event("RESET", "boot"))
+
+    def _run_until(self, t_s: float) -> None:
+        """Process every event due up to ``t_s`` in time order."""
+        behind = (t_s - self._next_sample_s) * self._rate_hz
+        if behind > MAX_CATCHUP_SAMPLES:
+            skip = math.floor(behind) - 1
+            self._next_sample_s += skip / self._rate_hz
+            self._seq = (self._seq + skip) % p.SEQ_MODULUS
+            self.counters.samples_skipped += skip
+        while True:
+            due = self.next_deadline()
+            if due > t_s:
+                break
+            self.world.advance_to(due)
+            self._check_motion()
+            if not self._watchdog_tripped and due >= self._last_host_s + self.params.watchdog_s:
+                self._trip_watchdog()
+            if due >= self._next_sample_s:
+                self._emit_sample()
+        self.world.advance_to(t_s)
+        self._check_motion()
+
+    def _emit_sample(self) -> None:
+        w = self.world
+        rl, rr = w.rfs_adc()
+        el, er = w.encoder_counts()
+        ma, mb = w.actuator_steps()
+        t_ms = math.floor((self._next_sample_s - self._boot_s) * 1000.0 + 1e-6)
+        self._send(p.Sample(self._seq, t_ms % p.SEQ_MODULUS, round(rl, 3), round(rr, 3),
+                            el, er, ma, mb, self.flags))
+        self._seq = (self._seq + 1) % p.SEQ_MODULUS
+        self._next_sample_s += 1.0 / self._rate_hz
+        self.counters.samples_sent += 1
+
+    def _check_motion(self) -> None:
+        for act, ident in list(self._pending_moves.items()):
+            if not self.world.actuator_moving(act):
+                del self._pending_moves[act]
+                self._send(p.Done(ident))
+        if self._pending_slide is not None:
+            ident, sides = self._pending_slide
+            if not any(self.world.rack_moving(s) for s in ("L", "R") if s in sides):
+                self._pending_slide = None
+                limited = [s for s in ("L", "R") if s in sides and self.world.rack_limit_hit(s)]
+                for s in limited:
+                    self._send(p.Event("LIMIT", s))
+                if not limited:
+                    self._send(p.Done(ident))
+
+    def _trip_watchdog(self) -> None:
+        self._watchdog_tripped = True
+        self._halt()
+        self._send(p.Event("WATCHDOG", "silent"))
+
+    def _halt(self) -> None:
+        self.world.stop()
+        self._pending_moves.clear()
+        self._pending_slide = None
+
+    # --- host lines ---------------------------------------------------------------------------
+
+    def _handle(self, item: p.DeviceMessage | p.HostMessage | p.LineError) -> None:
+        if isinstance(item, p.LineError):
+            self._handle_bad_line(item)
+            return
+        self._host_alive()
+        self.counters.commands += 1
+        match item:
+            case p.HelloRequest():
+                self._send(self.hello())
+            case p.Move(ident, actuator, target):
+                self._move(ident, actuator, target)
+            case p.Stop(ident):
+                self._halt()
+                self._estopped = True
+                self._send(p.Ack(ident, True))
+                self._send(p.Event("ESTOP", "host"))
+            case p.Zero(ident):
+                self.world.zero_encoders()
+                self._send(p.Ack(ident, True))
+            case p.Rate(ident, hz):
+                if not p.MIN_RATE_HZ <= hz <= p.MAX_RATE_HZ:
+                    self._send(p.Ack(ident, False, "range"))
+                else:
+                    self._rate_hz = hz
+                    self._next_sample_s = self.world.t_s + 1.0 / hz
+                    self._send(p.Ack(ident, True))
+            case p.Slide(ident, side, target):
+                self._slide(ident, side, target)
+            case p.Ping(ident):
+                self._send(p.Ack(ident, True))
+            case _:  # a device message sent by the host: not a command
+                self.counters.malformed_lines += 1
+
+    def _move(self, ident: int, actuator: ActuatorName, target: int) -> None:
+        if not p.MIN_TARGET_STEPS <= target <= min(p.MAX_TARGET_STEPS, self.params.max_steps):
+            self._send(p.Ack(ident, False, "range"))
+            return
+        self._estopped = False
+        self.world.move_actuator(actuator, target)
+        self._pending_moves[actuator] = ident  # replaces (and silences) an older id
+        self._send(p.Ack(ident, True))
+        self._check_motion()
+
+    def _slide(self, ident: int, side: p.Side, target: int) -> None:
+        if not self.params.slide:
+            self._send(p.Ack(ident, False, "noslide"))
+            return
+        if not 0 <= target <= self.params.max_depth_counts:
+            self._send(p.Ack(ident, False, "range"))
+            return
+        sides: tuple[str, ...] = ("L", "R") if side == "B" else (side,)
+        self.world.slide_rack(side, target)
+        self._pending_slide = (ident, sides)
+        self._send(p.Ack(ident, True))
+        self._check_motion()
+
+    def _handle_bad_line(self, err: p.LineError) -> None:
+        if err.kind == "crc":
+            self.counters.bad_crc_lines += 1
+            return
+        self.counters.malformed_lines += 1
+        try:
+            body = p.split_line(err.line)
+        except p.ProtocolError:
+            return  # framing fault: nothing trustworthy to answer
+        self._host_alive()  # a good CRC: the host is there, even if it speaks nonsense
+        fields = body.split(",")
+        if len(fields) >= 2 and fields[1].isdigit() and int(fields[1]) <= 2**31 - 1:
+            known = fields[0] in ("HELLO", "MOVE", "STOP", "ZERO", "RATE", "SLIDE", "PING")
+            self._send(p.Ack(int(fields[1]), False, "badargs" if known else "unknown"))
+
+    def _host_alive(self) -> None:
+        self._last_host_s = self.world.t_s
+        self._watchdog_tripped = False
+
+    def _send(self, message: p.DeviceMessage) -> None:
+        self._out += p.encode(message)
