@@ -187,7 +187,7 @@ class CameraRenderer:
     # ----------------------------------------------------------------- geometry
 
     def tool_pose(self, base: BasePose) -> tuple[FloatArray, FloatArray]:
-        """``(rvec, tvec)`` of the tool frame in camera coordinates (camera looking straight down)."""
+        """``(rvec, tvec)`` of the tool frame in camera coordinates, the camera looking down."""
         yaw = math.radians(base.yaw_deg)
         # Tool axes in camera coordinates: x is image-up turned by yaw, z points at the camera.
         ex = np.array([-math.sin(yaw), -math.cos(yaw), 0.0])
@@ -202,7 +202,7 @@ class CameraRenderer:
             ]
         )
         rvec, _ = cv2.Rodrigues(rotation)
-        return rvec.reshape(3), tvec
+        return np.asarray(rvec, dtype=np.float64).reshape(3), tvec
 
     def project_mm(self, points_mm: FloatArray, base: BasePose) -> FloatArray:
         """Tool-frame points (N, 2) in mm to distorted image pixels (N, 2)."""
@@ -295,7 +295,7 @@ class CameraRenderer:
     ) -> None:
         """Blend a disc by its exact pixel coverage under the lens Jacobian at its centre."""
         step_mm = 0.05
-        probe = np.array([centre_mm, centre_mm + (step_mm, 0.0), centre_mm + (0.0, step_mm)])
+        probe = centre_mm + np.array([[0.0, 0.0], [step_mm, 0.0], [0.0, step_mm]])
         px = self._project(probe, rvec, tvec)
         centre_px = px[0]
         jacobian = np.column_stack([(px[1] - px[0]) / step_mm, (px[2] - px[0]) / step_mm])
@@ -327,7 +327,8 @@ class CameraRenderer:
         gain = self._gain_field * np.float32(1.0 + opts.flicker * self._rng.standard_normal())
         frame *= gain[..., None]
         if opts.motion_blur_px > 0:
-            frame = cv2.filter2D(frame, -1, _line_kernel(opts.motion_blur_px, opts.motion_blur_deg))
+            kernel = _line_kernel(opts.motion_blur_px, opts.motion_blur_deg)
+            frame = np.asarray(cv2.filter2D(frame, -1, kernel), dtype=np.float32)
         if opts.noise_sigma_dn > 0:
             height, width = frame.shape[:2]
             tile = self._noise_tile
@@ -384,7 +385,11 @@ class CameraRenderer:
         offset_mm = (margin_squares + 1) * square_mm
         scale = square_mm / texel_px
         texture_to_board = np.array(
-            [[scale, 0.0, 0.5 * scale - offset_mm], [0.0, scale, 0.5 * scale - offset_mm], [0, 0, 1]]
+            [
+                [scale, 0.0, 0.5 * scale - offset_mm],
+                [0.0, scale, 0.5 * scale - offset_mm],
+                [0, 0, 1],
+            ]
         )
         rotation, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))
         board_to_ideal = self.lens.camera_matrix @ np.column_stack(
@@ -418,9 +423,12 @@ class CameraRenderer:
         """A pose that keeps the whole board (and its white margin) inside the frame."""
         cols, rows = pattern
         width, height = self.lens.image_size
-        outline = np.array(
-            [[-2, -2], [cols + 1, -2], [cols + 1, rows + 1], [-2, rows + 1]], dtype=np.float64
-        ) * square_mm
+        outline = (
+            np.array(
+                [[-2, -2], [cols + 1, -2], [cols + 1, rows + 1], [-2, rows + 1]], dtype=np.float64
+            )
+            * square_mm
+        )
         centre = np.array([(cols - 1) / 2, (rows - 1) / 2]) * square_mm
         for _ in range(1000):
             tilt = math.radians(float(rng.uniform(10.0, max_tilt_deg)))
@@ -433,8 +441,10 @@ class CameraRenderer:
             rotation = r_tilt @ r_spin
             distance_mm = float(rng.uniform(1.3, 2.2)) * self.height_mm
             aim = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.15, 0.15), 1.0])
-            tvec = aim * distance_mm - rotation @ np.array([centre[0], centre[1], 0.0])
-            rvec = cv2.Rodrigues(rotation)[0].reshape(3)
+            tvec = np.asarray(
+                aim * distance_mm - rotation @ np.array([centre[0], centre[1], 0.0]), np.float64
+            )
+            rvec = np.asarray(cv2.Rodrigues(rotation)[0], dtype=np.float64).reshape(3)
             px = self._project(outline, rvec, tvec)
             inside = (px[:, 0] > 10) & (px[:, 0] < width - 10) & (px[:, 1] > 10)
             if bool(np.all(inside & (px[:, 1] < height - 10))):
@@ -449,7 +459,10 @@ class CameraRenderer:
         pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
         ideal = cv2.undistortPoints(
-            pts, self.lens.camera_matrix, self.lens.dist_coeffs, P=self.lens.camera_matrix,
+            pts,
+            self.lens.camera_matrix,
+            self.lens.dist_coeffs,
+            P=self.lens.camera_matrix,
             criteria=criteria,
         ).reshape(height, width, 2)
         return (
