@@ -42,6 +42,7 @@ from cdmsense.sim.params import TwinParams
 from cdmsense.sim.world import ActuatorName, TwinWorld
 
 MAX_CATCHUP_SAMPLES = 1000  # a poll that is later than this many intervals skips the rest
+TIME_EPS_S = 1e-9  # events due within this of "now" are due now (float sums of intervals)
 
 
 @dataclass(slots=True)
@@ -128,7 +129,7 @@ class TwinFirmware:
         self._boot_s = now
         self._seq = 0
         self._rate_hz = self.params.sample_rate_hz
-        self._next_sample_s = now + 1.0 / self._rate_hz
+        self._schedule_from(now)
         self._last_host_s = now
         self._watchdog_tripped = False
         self._estopped = False
@@ -139,23 +140,31 @@ class TwinFirmware:
         if announce_reset:
             self._send(p.Event("RESET", "boot"))
 
+    def _schedule_from(self, origin_s: float) -> None:
+        """Samples due at ``origin + n / rate`` for n = 1, 2, ... (no drift from float sums)."""
+        self._sched_origin_s = origin_s
+        self._sched_n = 1
+        self._next_sample_s = origin_s + 1.0 / self._rate_hz
+
     def _run_until(self, t_s: float) -> None:
         """Process every event due up to ``t_s`` in time order."""
         behind = (t_s - self._next_sample_s) * self._rate_hz
         if behind > MAX_CATCHUP_SAMPLES:
             skip = math.floor(behind) - 1
-            self._next_sample_s += skip / self._rate_hz
+            self._sched_n += skip
+            self._next_sample_s = self._sched_origin_s + self._sched_n / self._rate_hz
             self._seq = (self._seq + skip) % p.SEQ_MODULUS
             self.counters.samples_skipped += skip
         while True:
             due = self.next_deadline()
-            if due > t_s:
+            if due > t_s + TIME_EPS_S:
                 break
             self.world.advance_to(due)
             self._check_motion()
-            if not self._watchdog_tripped and due >= self._last_host_s + self.params.watchdog_s:
+            if (not self._watchdog_tripped
+                    and due + TIME_EPS_S >= self._last_host_s + self.params.watchdog_s):
                 self._trip_watchdog()
-            if due >= self._next_sample_s:
+            if due + TIME_EPS_S >= self._next_sample_s:
                 self._emit_sample()
         self.world.advance_to(t_s)
         self._check_motion()
@@ -169,7 +178,8 @@ class TwinFirmware:
         self._send(p.Sample(self._seq, t_ms % p.SEQ_MODULUS, round(rl, 3), round(rr, 3),
                             el, er, ma, mb, self.flags))
         self._seq = (self._seq + 1) % p.SEQ_MODULUS
-        self._next_sample_s += 1.0 / self._rate_hz
+        self._sched_n += 1
+        self._next_sample_s = self._sched_origin_s + self._sched_n / self._rate_hz
         self.counters.samples_sent += 1
 
     def _check_motion(self) -> None:
@@ -223,7 +233,7 @@ class TwinFirmware:
                     self._send(p.Ack(ident, False, "range"))
                 else:
                     self._rate_hz = hz
-                    self._next_sample_s = self.world.t_s + 1.0 / hz
+                    self._schedule_from(self.world.t_s)
                     self._send(p.Ack(ident, True))
             case p.Slide(ident, side, target):
                 self._slide(ident, side, target)

@@ -52,7 +52,7 @@ class TwinParams:
     rfs_own_quad_per_rad2: float = 0.4  # and its square term (the sensor stiffens into cracks)
     rfs_other_gain_per_rad: float = 0.06  # bending away from its side barely changes it
     rfs_hysteresis_rad: float = 0.015  # play of the sensor's own response (about 0.9°)
-    rfs_creep_fraction: float = 0.05  # share of a resistance change that arrives slowly
+    rfs_creep_fraction: float = 0.08  # share of a resistance change that arrives slowly
     rfs_creep_tau_s: float = 2.5  # first-order relaxation time constant of that share
     divider_ohm: float = 10_000.0
     adc_max: int = 1023
