@@ -18,7 +18,7 @@ async def _no_leaked_tasks() -> AsyncIterator[None]:
         if not leftovers:
             return
         await asyncio.sleep(0.01)
-    names = ", ".join(sorted(t.get_name() for t in leftovers))
+    names = ", ".join(sorted(f"{t.get_name()} {t.get_coro()!r}" for t in leftovers))
     for task in leftovers:
         task.cancel()
     pytest.fail(f"test left {len(leftovers)} task(s) running: {names}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,8 @@ from typing import Any
 import click
 
 from cdmsense import __version__
+
+log = logging.getLogger("cdmsense")
 
 
 def _setup_logging(level: str) -> None:
@@ -81,9 +84,18 @@ def serve(**options: Any) -> None:
                 sys.stdout.flush()
 
     config = uvicorn.Config(app, host=settings.host, port=settings.port,
-                            log_level=settings.log_level, lifespan="on", ws="websockets",
+                            log_level=settings.log_level, lifespan="on", ws="websockets-sansio",
                             access_log=False, server_header=False)
+    # uvicorn shuts down gracefully on SIGINT/SIGTERM, then re-raises the signal; by then every
+    # task has been cancelled and awaited, so that re-raised signal means a clean exit (code 0).
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _exit_cleanly)
     AnnouncingServer(config).run()
+    log.info("daemon stopped")
+
+
+def _exit_cleanly(signum: int, frame: object) -> None:
+    raise SystemExit(0)
 
 
 @main.command("sim-rig")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -25,6 +25,8 @@ log = logging.getLogger(__name__)
 
 SHUTDOWN_TIMEOUT_S = 5.0
 
+BackgroundFactory = Callable[[], Coroutine[Any, Any, None]]
+
 
 class Background(Protocol):
     """Something the supervisor runs for the daemon's lifetime (the twin, the camera, ...)."""
@@ -39,7 +41,7 @@ class Services:
     settings: Settings
     rig: RigLink
     hub: Hub = field(default_factory=Hub)
-    background: list[tuple[str, Callable[[], Awaitable[None]]]] = field(default_factory=list)
+    background: list[tuple[str, BackgroundFactory]] = field(default_factory=list)
     store: Any = None
     trials: Any = None
     camera: Any = None
@@ -88,7 +90,7 @@ def _event_payload(event: LinkEvent) -> dict[str, Any]:
 def build_services(settings: Settings) -> Services:
     """Choose the hardware from the settings and wire the daemon's parts together."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    background: list[tuple[str, Callable[[], Awaitable[None]]]] = []
+    background: list[tuple[str, BackgroundFactory]] = []
     opener: PortOpener
     if settings.rig == "sim":
         from cdmsense.sim.service import sim_rig_behind_pty
@@ -96,7 +98,11 @@ def build_services(settings: Settings) -> Services:
         link_path, twin_run = sim_rig_behind_pty(settings.data_dir / "sim-rig.tty",
                                                  seed=settings.sim_seed,
                                                  time_scale=settings.sim_time_scale)
-        background.append(("sim-rig", twin_run))
+
+        async def run_twin() -> None:
+            await twin_run()
+
+        background.append(("sim-rig", run_twin))
         opener = SerialPortOpener(str(link_path), settings.baudrate)
     else:
         opener = SerialPortOpener(settings.rig, settings.baudrate)

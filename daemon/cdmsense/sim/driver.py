@@ -66,6 +66,10 @@ class FirmwareDriver:
         try:
             await asyncio.wait({sleeper, waker}, return_when=asyncio.FIRST_COMPLETED)
         finally:
+            # Cancel both before awaiting either: if we are being cancelled ourselves, the first
+            # await re-raises, and a task not yet cancelled would be left running.
+            for task in (sleeper, waker):
+                task.cancel()
             for task in (sleeper, waker):
                 await cancel_and_wait(task)
 

@@ -1,0 +1,129 @@
+"""Start the real daemon (``cdmsense serve``) as a subprocess on a free port, as a user would."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+
+URL_RE = re.compile(r"(http://127\.0\.0\.1:(\d+))/\?token=(\S+)")
+TEST_TOKEN = "integration-test-token-0123"
+
+
+@dataclass
+class DaemonProcess:
+    proc: subprocess.Popen[str]
+    base_url: str
+    token: str
+    data_dir: Path
+    output: list[str] = field(default_factory=list)
+    pump: threading.Thread | None = None
+
+    @property
+    def port(self) -> int:
+        return int(self.base_url.rsplit(":", 1)[1])
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+    def client(self, **kwargs: object) -> httpx.Client:
+        return httpx.Client(base_url=self.base_url, timeout=10.0, **kwargs)  # type: ignore[arg-type]
+
+    def log_text(self) -> str:
+        return "".join(self.output)
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        if self.pump is not None:
+            self.pump.join(5)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return self.proc.returncode
+
+
+def _pump(stream: object, sink: list[str]) -> None:
+    for line in iter(stream.readline, ""):  # type: ignore[attr-defined]
+        sink.append(line)
+
+
+@contextmanager
+def running_daemon(
+    data_dir: Path,
+    *args: str,
+    env: dict[str, str] | None = None,
+    token: str | None = TEST_TOKEN,
+    startup_timeout_s: float = 30.0,
+) -> Iterator[DaemonProcess]:
+    """``cdmsense serve --port 0 --data-dir DIR ARGS`` until the with-block ends (SIGTERM)."""
+    daemon = start_daemon(data_dir, *args, env=env, token=token,
+                          startup_timeout_s=startup_timeout_s)
+    try:
+        yield daemon
+    finally:
+        daemon.stop()
+
+
+def start_daemon(
+    data_dir: Path,
+    *args: str,
+    env: dict[str, str] | None = None,
+    token: str | None = TEST_TOKEN,
+    startup_timeout_s: float = 30.0,
+) -> DaemonProcess:
+    full_env = {k: v for k, v in os.environ.items() if not k.startswith("CDMSENSE_")}
+    full_env["PYTHONUNBUFFERED"] = "1"
+    if token is not None:
+        full_env["CDMSENSE_TOKEN"] = token
+    full_env.update(env or {})
+    cmd: Sequence[str] = [sys.executable, "-m", "cdmsense.cli", "serve", "--port", "0",
+                          "--data-dir", str(data_dir), *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=full_env)
+    output: list[str] = []
+    pump = threading.Thread(target=_pump, args=(proc.stdout, output), daemon=True)
+    pump.start()
+    deadline = time.monotonic() + startup_timeout_s
+    while time.monotonic() < deadline:
+        for line in list(output):
+            match = URL_RE.search(line)
+            if match:
+                return DaemonProcess(proc, match.group(1), match.group(3), data_dir, output, pump)
+        if proc.poll() is not None:
+            pump.join(5)
+            if proc.stdout is not None:
+                proc.stdout.close()
+            raise RuntimeError(f"daemon exited with {proc.returncode}:\n{''.join(output)}")
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait(5)
+    pump.join(5)
+    if proc.stdout is not None:
+        proc.stdout.close()
+    raise RuntimeError(f"daemon did not print its URL in {startup_timeout_s} s:\n"
+                       + "".join(output))
+
+
+def wait_until(predicate: object, timeout_s: float, interval_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():  # type: ignore[operator]
+            return True
+        time.sleep(interval_s)
+    return False
