@@ -1,0 +1,545 @@
+/*
+ * cdm_sil: software-in-the-loop harness for the CDMSense rig firmware.
+ *
+ * Runs the firmware's .elf on simavr's ATmega2560 at 16 MHz, in real time (or at --speed times
+ * real time, or as fast as it goes with --speed 0). UART0 is bridged to a pseudo-terminal that a
+ * host opens exactly as it would open the board's USB serial port. The rig's pins are coupled to
+ * a physics model through a line-based control channel on stdin/stdout:
+ *
+ * stdout (harness -> model), one event per line, <cyc> the simulated CPU cycle:
+ *   PTY <path>                         the pseudo-terminal of UART0 (first line)
+ *   READY <f_cpu>                      the firmware runs
+ *   P <cyc> <A|B|L|R> <+1|-1>          a step pulse (rising STEP edge) and its direction
+ *   U <cyc> <line>                     a complete line the firmware sent, <cyc> at its '$'
+ *   E <cyc> <L|R> <count>              an encoder reached the count it was sent to
+ *   T <cyc>                            answer to `time`
+ *   M <addr> <hex bytes>               answer to `peek`
+ *   X <cyc> <reason>                   the simulation stopped (firmware crashed or `quit`)
+ * stdin (model -> harness):
+ *   adc <channel> <millivolts>         the voltage on ADC0..15 (A0 = left RFS, A1 = right RFS)
+ *   enc <L|R> <count>                  move an encoder to an absolute count; the harness turns it
+ *                                      into quadrature edges at most --edge-hz edges per second
+ *   pin <port><bit> <0|1>              drive an input pin, e.g. `pin D7 1` opens the e-stop
+ *   time | peek <addr> <len> | reset | tap <0|1> | quit
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <inttypes.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "avr_adc.h"
+#include "avr_extint.h"
+#include "avr_ioport.h"
+#include "avr_uart.h"
+#include "sim_avr.h"
+#include "sim_elf.h"
+#include "sim_irq.h"
+#include "sim_cycle_timers.h"
+
+#include "sil_pins.h"
+
+#define F_CPU_HZ 16000000UL
+#define BUF_SIZE 65536
+
+static avr_t *avr;
+static int pty_master = -1, pty_slave = -1;
+static char pty_path[128];
+static const char *link_path;
+
+/* UART <-> pty */
+static uint8_t to_pty[BUF_SIZE];
+static size_t to_pty_len;
+static uint8_t from_pty[BUF_SIZE];
+static size_t from_pty_len, from_pty_done;
+static int uart_xon = 1;
+static avr_irq_t *uart_in_irq;
+static uint64_t pty_dropped;
+
+/* Line tap */
+static int tap_on = 1;
+static char tap_line[512];
+static size_t tap_len;
+static avr_cycle_count_t tap_cycle;
+
+/* Steps */
+static int dir_state[4];
+static int step_state[4];
+
+/* Encoders */
+typedef struct {
+	long count;  /* count the quadrature lines currently represent */
+	long target; /* count the model asked for */
+	int reported;
+	sil_pin_t pin_a, pin_b;
+} encoder_t;
+static encoder_t enc[2];
+static avr_cycle_count_t edge_cycles;
+
+static uint32_t adc_mv[16];
+static int adc_set[16];
+
+static char ctl_buf[4096];
+static size_t ctl_len;
+static volatile sig_atomic_t stop_requested;
+
+static void out(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+static void out(const char *fmt, ...)
+{
+	va_list ap;
+	va_start(ap, fmt);
+	vfprintf(stdout, fmt, ap);
+	va_end(ap);
+	fputc('\n', stdout);
+}
+
+static void die(const char *fmt, ...) __attribute__((format(printf, 1, 2), noreturn));
+static void die(const char *fmt, ...)
+{
+	va_list ap;
+	va_start(ap, fmt);
+	fputs("cdm_sil: ", stderr);
+	vfprintf(stderr, fmt, ap);
+	va_end(ap);
+	fputc('\n', stderr);
+	exit(2);
+}
+
+/* Inputs the harness drives. simavr 1.6 models a pull-up by raising the pin to 1 when the firmware
+ * writes PORTx with the pin an input (pinMode INPUT_PULLUP), which would overwrite what the
+ * harness drives; so every driven pin is watched, and re-asserted one cycle after anything else
+ * moved it. (simavr's "external pull" ioctl does the same job but makes every PIN read slow.) */
+#define MAX_DRIVEN 8
+static struct {
+	sil_pin_t pin;
+	avr_irq_t *irq;
+	int level;
+} driven[MAX_DRIVEN];
+static int n_driven;
+
+static avr_irq_t *pin_irq(sil_pin_t p);
+
+static avr_cycle_count_t reassert(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+	(void)a;
+	(void)when;
+	intptr_t i = (intptr_t)param;
+	if ((int)driven[i].irq->value != driven[i].level)
+		avr_raise_irq(driven[i].irq, (uint32_t)driven[i].level);
+	return 0;
+}
+
+static void driven_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	intptr_t i = (intptr_t)param;
+	if ((int)(value != 0) != driven[i].level)
+		avr_cycle_timer_register(avr, 1, reassert, param);
+}
+
+static void drive_pin(sil_pin_t p, int level)
+{
+	int i;
+	for (i = 0; i < n_driven; i++)
+		if (driven[i].pin.port == p.port && driven[i].pin.bit == p.bit)
+			break;
+	if (i == n_driven) {
+		if (n_driven == MAX_DRIVEN)
+			die("too many driven pins");
+		driven[i].pin = p;
+		driven[i].irq = pin_irq(p);
+		driven[i].level = -1;
+		n_driven++;
+		avr_irq_register_notify(driven[i].irq, driven_hook, (void *)(intptr_t)i);
+	}
+	driven[i].level = level ? 1 : 0;
+	avr_raise_irq(driven[i].irq, (uint32_t)driven[i].level);
+}
+
+static avr_irq_t *pin_irq(sil_pin_t p)
+{
+	avr_irq_t *irq = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(p.port), p.bit);
+	if (!irq)
+		die("no IRQ for pin %c%d", p.port, p.bit);
+	return irq;
+}
+
+/* --- UART ----------------------------------------------------------------------------------- */
+
+static void uart_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	(void)param;
+	uint8_t c = (uint8_t)value;
+	if (to_pty_len < BUF_SIZE)
+		to_pty[to_pty_len++] = c;
+	else
+		pty_dropped++;
+	if (!tap_on)
+		return;
+	if (c == '$') {
+		tap_len = 0;
+		tap_cycle = avr->cycle;
+	}
+	if (c == '\n') {
+		tap_line[tap_len] = '\0';
+		if (tap_len > 0)
+			out("U %" PRIu64 " %s", (uint64_t)tap_cycle, tap_line);
+		tap_len = 0;
+	} else if (c != '\r' && tap_len < sizeof(tap_line) - 1) {
+		tap_line[tap_len++] = (char)c;
+	}
+}
+
+static void uart_xon_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)value; (void)param;
+	uart_xon = 1;
+}
+
+static void uart_xoff_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)value; (void)param;
+	uart_xon = 0;
+}
+
+static void pty_open(void)
+{
+	pty_master = posix_openpt(O_RDWR | O_NOCTTY);
+	if (pty_master < 0 || grantpt(pty_master) < 0 || unlockpt(pty_master) < 0)
+		die("cannot create a pseudo-terminal: %s", strerror(errno));
+	const char *name = ptsname(pty_master);
+	if (!name)
+		die("ptsname: %s", strerror(errno));
+	snprintf(pty_path, sizeof(pty_path), "%s", name);
+	/* Keep the slave open so the master never sees EIO between host sessions, and make it raw:
+	 * with the default cooked mode the line discipline would echo the firmware's output back
+	 * into the firmware. A host opening the port sets its own termios anyway. */
+	pty_slave = open(pty_path, O_RDWR | O_NOCTTY);
+	if (pty_slave < 0)
+		die("cannot open %s: %s", pty_path, strerror(errno));
+	struct termios t;
+	tcgetattr(pty_slave, &t);
+	cfmakeraw(&t);
+	cfsetispeed(&t, B115200);
+	cfsetospeed(&t, B115200);
+	tcsetattr(pty_slave, TCSANOW, &t);
+	fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
+	if (link_path) {
+		unlink(link_path);
+		if (symlink(pty_path, link_path) < 0)
+			die("cannot link %s to %s: %s", link_path, pty_path, strerror(errno));
+	}
+}
+
+static void pty_service(void)
+{
+	if (to_pty_len > 0) {
+		ssize_t n = write(pty_master, to_pty, to_pty_len);
+		if (n > 0) {
+			memmove(to_pty, to_pty + n, to_pty_len - (size_t)n);
+			to_pty_len -= (size_t)n;
+		} else if (n < 0 && errno != EAGAIN && errno != EINTR) {
+			to_pty_len = 0; /* nobody listening: a real USB-serial bridge drops too */
+		}
+	}
+	if (from_pty_done == from_pty_len) {
+		from_pty_done = from_pty_len = 0;
+		ssize_t n = read(pty_master, from_pty, sizeof(from_pty));
+		if (n > 0)
+			from_pty_len = (size_t)n;
+	}
+	while (uart_xon && from_pty_done < from_pty_len)
+		avr_raise_irq(uart_in_irq, from_pty[from_pty_done++]);
+}
+
+/* --- pins ------------------------------------------------------------------------------------ */
+
+static void dir_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	dir_state[(intptr_t)param] = value ? 1 : 0;
+}
+
+static void step_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	int ch = (int)(intptr_t)param;
+	int level = value ? 1 : 0;
+	if (level && !step_state[ch])
+		out("P %" PRIu64 " %c %s", (uint64_t)avr->cycle, SIL_STEP_NAME[ch],
+		    dir_state[ch] ? "+1" : "-1");
+	step_state[ch] = level;
+}
+
+/* Gray sequence of (A, B) for increasing counts: 00 -> 10 -> 11 -> 01, as the firmware decodes. */
+static void encoder_drive(encoder_t *e)
+{
+	static const int a_of[4] = {0, 1, 1, 0}, b_of[4] = {0, 0, 1, 1};
+	int phase = (int)(((e->count % 4) + 4) % 4);
+	drive_pin(e->pin_a, a_of[phase]);
+	drive_pin(e->pin_b, b_of[phase]);
+}
+
+static avr_cycle_count_t encoder_tick(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+	(void)a;
+	(void)param;
+	for (int i = 0; i < 2; i++) {
+		encoder_t *e = &enc[i];
+		if (e->count == e->target) {
+			if (!e->reported) {
+				out("E %" PRIu64 " %c %ld", (uint64_t)when, i ? 'R' : 'L', e->count);
+				e->reported = 1;
+			}
+			continue;
+		}
+		e->count += e->target > e->count ? 1 : -1;
+		encoder_drive(e); /* one edge: exactly one of A, B changes */
+	}
+	return when + edge_cycles;
+}
+
+static void apply_inputs(void)
+{
+	for (int ch = 0; ch < 16; ch++)
+		if (adc_set[ch])
+			avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + ch),
+				      adc_mv[ch]);
+	for (int i = 0; i < 2; i++)
+		encoder_drive(&enc[i]);
+}
+
+/* --- control channel -------------------------------------------------------------------------- */
+
+static void control_line(char *line)
+{
+	char word[16] = "", arg1[32] = "";
+	long v = 0;
+	int n = sscanf(line, "%15s %31s %ld", word, arg1, &v);
+	if (n <= 0)
+		return;
+	if (!strcmp(word, "adc") && n == 3) {
+		int ch = atoi(arg1);
+		if (ch < 0 || ch > 15 || v < 0 || v > 5000) {
+			fprintf(stderr, "cdm_sil: bad adc command: %s\n", line);
+			return;
+		}
+		adc_mv[ch] = (uint32_t)v;
+		adc_set[ch] = 1;
+		avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + ch), adc_mv[ch]);
+	} else if (!strcmp(word, "enc") && n == 3 && (arg1[0] == 'L' || arg1[0] == 'R')) {
+		encoder_t *e = &enc[arg1[0] == 'R'];
+		e->target = v;
+		e->reported = 0;
+	} else if (!strcmp(word, "pin") && n == 3 && strlen(arg1) == 2) {
+		sil_pin_t p = {arg1[0], arg1[1] - '0'};
+		if (p.bit < 0 || p.bit > 7) {
+			fprintf(stderr, "cdm_sil: bad pin command: %s\n", line);
+			return;
+		}
+		drive_pin(p, v != 0);
+	} else if (!strcmp(word, "time")) {
+		out("T %" PRIu64, (uint64_t)avr->cycle);
+	} else if (!strcmp(word, "peek") && n == 3) {
+		unsigned long addr = strtoul(arg1, NULL, 0);
+		if (addr >= 0x800000)
+			addr -= 0x800000; /* avr-nm's data-space addresses */
+		if (v < 1 || v > 64 || addr + (unsigned long)v > avr->ramend + 1UL) {
+			fprintf(stderr, "cdm_sil: bad peek: %s\n", line);
+			return;
+		}
+		char hex[3 * 64 + 1] = "";
+		for (long i = 0; i < v; i++)
+			sprintf(hex + 2 * i, "%02X", avr->data[addr + (unsigned long)i]);
+		out("M %#lx %s", addr, hex);
+	} else if (!strcmp(word, "tap") && n >= 2) {
+		tap_on = atoi(arg1) != 0;
+	} else if (!strcmp(word, "reset")) {
+		avr_reset(avr);
+		apply_inputs();
+	} else if (!strcmp(word, "quit")) {
+		stop_requested = 1;
+	} else {
+		fprintf(stderr, "cdm_sil: unknown control line: %s\n", line);
+	}
+}
+
+static void control_service(void)
+{
+	for (;;) {
+		ssize_t n = read(STDIN_FILENO, ctl_buf + ctl_len, sizeof(ctl_buf) - 1 - ctl_len);
+		if (n == 0) {
+			stop_requested = 1; /* the model went away */
+			return;
+		}
+		if (n < 0)
+			return;
+		ctl_len += (size_t)n;
+		char *start = ctl_buf, *nl;
+		while ((nl = memchr(start, '\n', ctl_len - (size_t)(start - ctl_buf)))) {
+			*nl = '\0';
+			control_line(start);
+			start = nl + 1;
+		}
+		ctl_len -= (size_t)(start - ctl_buf);
+		memmove(ctl_buf, start, ctl_len);
+		if (ctl_len == sizeof(ctl_buf) - 1)
+			ctl_len = 0; /* runaway line */
+	}
+}
+
+/* --- main ------------------------------------------------------------------------------------ */
+
+static uint64_t now_ns(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (uint64_t)ts.tv_sec * 1000000000ULL + (uint64_t)ts.tv_nsec;
+}
+
+static void on_signal(int sig)
+{
+	(void)sig;
+	stop_requested = 1;
+}
+
+static void quiet_logger(avr_t *a, const int level, const char *format, va_list ap)
+{
+	if (!a || level <= (a ? a->log : LOG_ERROR))
+		vfprintf(stderr, format, ap);
+}
+
+static void usage(void)
+{
+	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] FIRMWARE.elf\n"
+			"  --speed X    simulated seconds per real second (default 1; 0: no throttle)\n"
+			"  --link PATH  also make PATH a symlink to the pseudo-terminal\n"
+			"  --edge-hz N  fastest quadrature edge rate generated (default 20000)\n");
+	exit(2);
+}
+
+int main(int argc, char **argv)
+{
+	double speed = 1.0;
+	long edge_hz = 20000;
+	static const struct option opts[] = {{"speed", required_argument, 0, 's'},
+					     {"link", required_argument, 0, 'l'},
+					     {"edge-hz", required_argument, 0, 'e'},
+					     {"help", no_argument, 0, 'h'},
+					     {0, 0, 0, 0}};
+	int c;
+	while ((c = getopt_long(argc, argv, "s:l:e:h", opts, NULL)) != -1) {
+		switch (c) {
+		case 's': speed = atof(optarg); break;
+		case 'l': link_path = optarg; break;
+		case 'e': edge_hz = atol(optarg); break;
+		default: usage();
+		}
+	}
+	if (optind != argc - 1 || speed < 0 || edge_hz < 1 || edge_hz > 200000)
+		usage();
+
+	setvbuf(stdout, NULL, _IOFBF, 1 << 16);
+	signal(SIGINT, on_signal);
+	signal(SIGTERM, on_signal);
+	signal(SIGPIPE, SIG_IGN);
+	avr_global_logger_set(quiet_logger);
+
+	elf_firmware_t fw;
+	memset(&fw, 0, sizeof(fw));
+	if (elf_read_firmware(argv[optind], &fw) != 0)
+		die("cannot read firmware %s", argv[optind]);
+	avr = avr_make_mcu_by_name("atmega2560");
+	if (!avr)
+		die("simavr has no atmega2560");
+	avr_init(avr);
+	avr->frequency = F_CPU_HZ;
+	avr->vcc = avr->avcc = avr->aref = 5000;
+	avr->log = LOG_ERROR;
+	avr_load_firmware(avr, &fw);
+	avr->frequency = F_CPU_HZ; /* the ELF carries no .mmcu section: set it after loading too */
+
+	/* UART0: no console echo, no poll-sleeping (we throttle ourselves). */
+	uint32_t flags = 0;
+	avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
+	flags &= ~(uint32_t)(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);
+	avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+	uart_in_irq = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
+				uart_out_hook, NULL);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
+				uart_xon_hook, NULL);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
+				uart_xoff_hook, NULL);
+
+	for (intptr_t ch = 0; ch < 4; ch++) {
+		avr_irq_register_notify(pin_irq(SIL_DIR[ch]), dir_hook, (void *)ch);
+		avr_irq_register_notify(pin_irq(SIL_STEP[ch]), step_hook, (void *)ch);
+	}
+	for (int i = 0; i < 2; i++) {
+		enc[i].pin_a = SIL_ENC_A[i];
+		enc[i].pin_b = SIL_ENC_B[i];
+		enc[i].reported = 1;
+	}
+	/* simavr polls a low INTn pin every cycle for level triggering, even when the firmware
+	 * configured the pin for edges (CHANGE): a 10x slowdown with an encoder line resting low. */
+	for (int i = 0; i < 8; i++)
+		avr_extint_set_strict_lvl_trig(avr, (uint8_t)i, 0);
+	apply_inputs();
+	drive_pin(SIL_ESTOP, 0); /* e-stop contact closed */
+	edge_cycles = F_CPU_HZ / (unsigned long)edge_hz;
+	avr_cycle_timer_register(avr, edge_cycles, encoder_tick, NULL);
+
+	pty_open();
+	fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
+	out("PTY %s", pty_path);
+	out("READY %lu", F_CPU_HZ);
+	fflush(stdout);
+
+	const uint64_t t0 = now_ns();
+	const avr_cycle_count_t c0 = avr->cycle;
+	int state = cpu_Running;
+	const char *why = "quit";
+	while (!stop_requested) {
+		/* About 100 us of simulated time between services of the outside world. */
+		const avr_cycle_count_t slice_end = avr->cycle + 1600;
+		while (avr->cycle < slice_end) {
+			state = avr_run(avr);
+			if (state == cpu_Done || state == cpu_Crashed)
+				break;
+		}
+		if (state == cpu_Done || state == cpu_Crashed) {
+			why = state == cpu_Done ? "done" : "crashed";
+			break;
+		}
+		pty_service();
+		control_service();
+		fflush(stdout);
+		if (speed > 0) {
+			const double sim_ns = (double)(avr->cycle - c0) * 1e9 / F_CPU_HZ / speed;
+			const double wall_ns = (double)(now_ns() - t0);
+			if (sim_ns > wall_ns + 1e6) { /* more than 1 ms ahead: wait for the world */
+				struct timespec ts = {0, (long)(sim_ns - wall_ns)};
+				if (ts.tv_nsec > 999999999L)
+					ts.tv_nsec = 999999999L;
+				nanosleep(&ts, NULL);
+			}
+		}
+	}
+	out("X %" PRIu64 " %s", (uint64_t)avr->cycle, why);
+	fflush(stdout);
+	if (link_path)
+		unlink(link_path);
+	if (pty_dropped)
+		fprintf(stderr, "cdm_sil: %" PRIu64 " bytes to the pty dropped\n", pty_dropped);
+	return state == cpu_Crashed ? 1 : 0;
+}
