@@ -1,0 +1,102 @@
+"""Turning what an estimator returns into joint positions, and the latest estimate per joint."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+Source = Literal["model", "camera"]
+N_JOINTS = 5
+
+
+@dataclass(frozen=True, slots=True)
+class JointEstimate:
+    """One joint's position, when it was estimated (monotonic s) and by what."""
+
+    n: int
+    x_mm: float
+    y_mm: float
+    at_s: float
+    source: Source
+
+
+def section_at(depth_mm: float, section_depths_mm: Iterable[float]) -> int:
+    """The section (1..5) whose depth is nearest to the sensors' insertion depth."""
+    depths = list(section_depths_mm)
+    return 1 + min(range(len(depths)), key=lambda i: abs(depths[i] - depth_mm))
+
+
+def joints_from_prediction(result: Any, section: int) -> tuple[dict[int, tuple[float, float]],
+                                                                float | None]:
+    """``({joint: (x, y)}, infer_us or None)`` from an estimator's answer.
+
+    Accepts an ``(x, y)`` pair or a ``(1, 2)`` array (the joint at ``section``), a ``(5, 2)`` or
+    flat ``(10,)`` array (all five), a mapping ``{joint: (x, y)}``, a ``(joints, latency)``
+    tuple, or an object with ``joints_mm``/``xy_mm``/``joints`` and optionally ``infer_us``/
+    ``latency_us``/``latency_ms``. Non-finite positions are dropped.
+    """
+    latency_us: float | None = None
+    if isinstance(result, tuple) and len(result) == 2 and not _is_number(result[0]):
+        result, lat = result
+        latency_us = float(lat) if _is_number(lat) else None
+    for name in ("joints_mm", "xy_mm", "joints", "xy"):
+        if hasattr(result, name):
+            latency_us = _latency_of(result)
+            result = getattr(result, name)
+            break
+    if isinstance(result, Mapping):
+        found = {int(k): (float(v[0]), float(v[1])) for k, v in result.items()}
+    else:
+        arr = np.asarray(result, dtype=np.float64)
+        if arr.size == 2:
+            found = {section: (float(arr.flat[0]), float(arr.flat[1]))}
+        elif arr.size == 2 * N_JOINTS:
+            arr = arr.reshape(N_JOINTS, 2)
+            found = {i + 1: (float(arr[i, 0]), float(arr[i, 1])) for i in range(N_JOINTS)}
+        else:
+            raise TypeError(f"cannot read joints from a prediction of shape {arr.shape}")
+    clean = {n: xy for n, xy in found.items()
+             if 1 <= n <= N_JOINTS and math.isfinite(xy[0]) and math.isfinite(xy[1])}
+    return clean, latency_us
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+
+
+def _latency_of(result: Any) -> float | None:
+    for name, scale in (("infer_us", 1.0), ("latency_us", 1.0), ("latency_ms", 1e3)):
+        value: Any = getattr(result, name, None)
+        if _is_number(value):
+            return float(value) * scale
+    return None
+
+
+class JointBoard:
+    """The latest estimate of each joint, by source: the sliding sensor refreshes one at a time."""
+
+    def __init__(self) -> None:
+        self._model: dict[int, JointEstimate] = {}
+        self._camera: dict[int, JointEstimate] = {}
+
+    def update(self, source: Source, joints: Mapping[int, tuple[float, float]], at_s: float
+               ) -> None:
+        table = self._model if source == "model" else self._camera
+        for n, (x, y) in joints.items():
+            table[n] = JointEstimate(n, x, y, at_s, source)
+
+    def clear(self, source: Source) -> None:
+        (self._model if source == "model" else self._camera).clear()
+
+    def current(self) -> list[JointEstimate]:
+        """Per joint, the model's estimate if there is one, else the camera's; joint order."""
+        out: list[JointEstimate] = []
+        for n in range(1, N_JOINTS + 1):
+            est = self._model.get(n) or self._camera.get(n)
+            if est is not None:
+                out.append(est)
+        return out

@@ -1,0 +1,64 @@
+"""Shape frames: the record the stream builds per estimate and its JSON wire form (DESIGN §6)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Literal, TypedDict
+
+
+class WireJoint(TypedDict):
+    n: int
+    x: float
+    y: float
+    age_ms: float
+    source: Literal["model", "camera"]
+
+
+class WireLatency(TypedDict):
+    infer: float
+    total: float
+
+
+class WireSample(TypedDict):
+    """The serial sample the frame was built from (for the dashboard's traces)."""
+
+    t_ms: int
+    rl: float
+    rr: float
+    el_mm: float
+    er_mm: float
+    ma: int
+    mb: int
+    flags: int
+
+
+class WireFrame(TypedDict):
+    """One ``/ws/shape`` message; DESIGN §6 names the first eight keys, the rest are extras."""
+
+    type: Literal["shape"]
+    seq: int
+    t: float
+    joints: list[WireJoint]
+    curve: list[list[float]]
+    tip_deg: float
+    truth: list[list[float]] | None
+    latency_us: WireLatency
+    section: int
+    model: bool
+    sample: WireSample
+
+
+@dataclass(frozen=True, slots=True)
+class ShapeFrame:
+    """A frame and its JSON text, serialised once for every client."""
+
+    seq: int
+    t: float
+    wire: WireFrame
+    text: str
+
+    @classmethod
+    def of(cls, wire: WireFrame) -> ShapeFrame:
+        return cls(wire["seq"], wire["t"], wire,
+                   json.dumps(wire, separators=(",", ":"), allow_nan=False))

@@ -1,0 +1,248 @@
+"""The shape stream: every rig sample becomes a shape frame, fanned out to any number of clients.
+
+:class:`ShapeStream` consumes the rig's samples, asks the estimator for the joint at the sensors'
+section (or all five, with a full-shape model), keeps the latest estimate per joint, reads the
+camera's newest observation as ground truth, builds the smooth curve and publishes one
+:class:`~cdmsense.shape.frame.ShapeFrame` per sample on a :class:`~cdmsense.bus.Broadcast`.
+Without a model the joints come from the camera (source ``camera``); without either, frames
+still flow (empty ``joints``) so the dashboard's traces stay live.
+
+Inference runs on the event loop while it is cheap: a thread hop costs about as much as a small
+model's whole call (measured in ``tests/unit/shape/test_stream.py``'s benchmark note and
+``docs/dashboard.md``). When the measured call time stays above ``thread_above_us`` the stream
+moves inference to one worker thread (onnxruntime releases the GIL), and back when it is cheap.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from cdmsense.bus import Broadcast, Subscription
+from cdmsense.protocol import Sample
+from cdmsense.shape.curve import shape_curve
+from cdmsense.shape.estimates import JointBoard, joints_from_prediction, section_at
+from cdmsense.shape.frame import ShapeFrame, WireFrame, WireJoint
+from cdmsense.shape.ports import JointEstimator, MarkerTruth, SampleSource, TruthCamera
+
+log = logging.getLogger(__name__)
+
+TRUTH_STALE_S = 1.0
+_EWMA = 0.1
+
+
+class ShapeStream:
+    """Samples in, shape frames out. Run :meth:`run` under the daemon's supervisor."""
+
+    def __init__(
+        self,
+        rig: SampleSource,
+        *,
+        mm_per_count: float,
+        section_depths_mm: Sequence[float],
+        estimator: JointEstimator | None = None,
+        camera: TruthCamera | None = None,
+        sample_queue: int = 256,
+        thread_above_us: float = 400.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.rig = rig
+        self.estimator = estimator
+        self.camera = camera
+        self.mm_per_count = mm_per_count
+        self.section_depths_mm = tuple(section_depths_mm)
+        self.sample_queue = sample_queue
+        self.thread_above_us = thread_above_us
+        self.clock = clock
+        self.frames: Broadcast[ShapeFrame] = Broadcast()
+        self.latest: ShapeFrame | None = None
+        self.board = JointBoard()
+        self.frames_built = 0
+        self.samples_dropped = 0
+        self.infer_us_mean: float | None = None
+        self.build_us_mean: float | None = None
+        self.infer_in_thread = False
+        self.model_ok: bool | None = None
+        self._camera_seq: int | None = None
+        self._camera_seen_s = 0.0
+        self._truth: list[list[float]] | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._sub: Subscription[Sample] | None = None
+
+    # --- clients ------------------------------------------------------------------------------
+
+    def subscribe(self, maxsize: int = 2) -> Subscription[ShapeFrame]:
+        """A client's queue: the newest ``maxsize`` frames win, older ones are skipped."""
+        return self.frames.subscribe(maxsize)
+
+    @property
+    def client_count(self) -> int:
+        return self.frames.subscriber_count
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "frames": self.frames_built,
+            "clients": self.client_count,
+            "samples_dropped": self.samples_dropped + (self._sub.dropped if self._sub else 0),
+            "model": self.model_ok,
+            "camera": self.camera is not None,
+            "infer_us_mean": _r(self.infer_us_mean),
+            "build_us_mean": _r(self.build_us_mean),
+            "infer_in_thread": self.infer_in_thread,
+            "latest_seq": None if self.latest is None else self.latest.seq,
+        }
+
+    # --- the loop -----------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Build and publish a frame per sample until cancelled."""
+        sub = self.rig.subscribe_samples(maxsize=self.sample_queue)
+        self._sub = sub if isinstance(sub, Subscription) else None
+        try:
+            while True:
+                sample = await sub.get()
+                received = time.perf_counter()
+                try:
+                    await self._handle(sample, received)
+                except asyncio.CancelledError:
+                    raise
+                except Exception:  # one bad sample must not end the stream
+                    log.exception("shape stream: could not build the frame of sample %d",
+                                  sample.seq)
+        finally:
+            if self._sub is not None:
+                self.samples_dropped += self._sub.dropped
+                self._sub = None
+            sub.close()
+            if self._executor is not None:
+                self._executor.shutdown(wait=False, cancel_futures=True)
+                self._executor = None
+
+    async def _handle(self, sample: Sample, received: float) -> None:
+        el_mm = sample.el * self.mm_per_count
+        er_mm = sample.er * self.mm_per_count
+        section = section_at((el_mm + er_mm) / 2.0, self.section_depths_mm)
+        infer_us = 0.0
+        if self.estimator is not None:
+            infer_us = await self._infer(sample, el_mm, er_mm, section)
+        self.publish(self.build(sample, el_mm, er_mm, section, infer_us, received))
+
+    async def _infer(self, sample: Sample, el_mm: float, er_mm: float, section: int) -> float:
+        estimator = self.estimator
+        assert estimator is not None
+        args = (sample.rl, sample.rr, el_mm, er_mm, section)
+        t0 = time.perf_counter()
+        try:
+            if self.infer_in_thread:
+                if self._executor is None:
+                    self._executor = ThreadPoolExecutor(1, thread_name_prefix="shape-infer")
+                loop = asyncio.get_running_loop()
+                result, call_us = await loop.run_in_executor(self._executor, _timed,
+                                                             estimator.predict, args)
+            else:
+                result, call_us = _timed(estimator.predict, args)
+            joints, reported_us = joints_from_prediction(result, section)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            if self.model_ok is not False:
+                log.warning("shape stream: no model estimate (%s); joints come from the camera"
+                            " until the estimator answers", exc)
+            self.model_ok = False
+            self.board.clear("model")
+            return 0.0
+        if self.model_ok is not True:
+            log.info("shape stream: estimator answering; joints come from the model")
+        self.model_ok = True
+        self.board.update("model", joints, self.clock())
+        self._choose_thread(call_us)
+        wall_us = (time.perf_counter() - t0) * 1e6
+        return reported_us if reported_us is not None else (
+            call_us if not self.infer_in_thread else wall_us)
+
+    def _choose_thread(self, call_us: float) -> None:
+        mean = self.infer_us_mean = call_us if self.infer_us_mean is None else (
+            (1 - _EWMA) * self.infer_us_mean + _EWMA * call_us)
+        if not self.infer_in_thread and mean > self.thread_above_us:
+            self.infer_in_thread = True
+            log.info("shape stream: inference takes %.0f µs; moving it to a worker thread", mean)
+        elif self.infer_in_thread and mean < self.thread_above_us / 2:
+            self.infer_in_thread = False
+            log.info("shape stream: inference takes %.0f µs; back on the event loop", mean)
+
+    # --- frames -------------------------------------------------------------------------------
+
+    def build(self, sample: Sample, el_mm: float, er_mm: float, section: int, infer_us: float,
+              received: float) -> ShapeFrame:
+        """The frame of one sample, from the board and the camera (no I/O)."""
+        now = self.clock()
+        self._read_camera(now)
+        estimates = self.board.current()
+        joints: list[WireJoint] = [
+            {"n": e.n, "x": round(e.x_mm, 3), "y": round(e.y_mm, 3),
+             "age_ms": round((now - e.at_s) * 1e3, 1), "source": e.source}
+            for e in estimates
+        ]
+        curve, tip_deg = shape_curve([(e.x_mm, e.y_mm) for e in estimates])
+        truth = self._truth if now - self._camera_seen_s <= TRUTH_STALE_S else None
+        wire: WireFrame = {
+            "type": "shape",
+            "seq": sample.seq,
+            "t": time.time(),
+            "joints": joints,
+            "curve": curve,
+            "tip_deg": round(tip_deg, 2),
+            "truth": truth,
+            "latency_us": {"infer": round(infer_us, 1), "total": 0.0},
+            "section": section,
+            "model": bool(self.model_ok),
+            "sample": {"t_ms": sample.t_ms, "rl": sample.rl, "rr": sample.rr,
+                       "el_mm": round(el_mm, 3), "er_mm": round(er_mm, 3), "ma": sample.ma,
+                       "mb": sample.mb, "flags": sample.flags},
+        }
+        total_us = (time.perf_counter() - received) * 1e6
+        wire["latency_us"]["total"] = round(total_us, 1)
+        self.build_us_mean = total_us if self.build_us_mean is None else (
+            (1 - _EWMA) * self.build_us_mean + _EWMA * total_us)
+        return ShapeFrame.of(wire)
+
+    def publish(self, frame: ShapeFrame) -> None:
+        self.latest = frame
+        self.frames_built += 1
+        self.frames.publish(frame)
+
+    def _read_camera(self, now: float) -> None:
+        if self.camera is None:
+            return
+        try:
+            obs: MarkerTruth | None = self.camera.latest()
+        except Exception as exc:  # a camera fault must not stop the shape
+            log.debug("shape stream: camera unreadable: %s", exc)
+            return
+        if obs is None or obs.frame_seq == self._camera_seq:
+            return
+        self._camera_seq = obs.frame_seq
+        if obs.joints_mm is None:
+            return  # a flagged frame: keep the last good truth, ageing
+        arr = np.asarray(obs.joints_mm, dtype=np.float64).reshape(-1, 2)
+        self._camera_seen_s = now
+        self._truth = np.round(arr, 3).tolist()
+        self.board.update("camera", {i + 1: (float(x), float(y)) for i, (x, y) in enumerate(arr)
+                                     if math.isfinite(x) and math.isfinite(y)}, now)
+
+
+def _timed(fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    result = fn(*args)
+    return result, (time.perf_counter() - t0) * 1e6
+
+
+def _r(value: float | None) -> float | None:
+    return None if value is None else round(value, 1)
