@@ -48,6 +48,7 @@ class MarkerTruth(Protocol):
 
 
 class TruthCamera(Protocol):
-    """The camera task: the newest marker observation, or ``None`` before the first frame."""
+    """The camera task (``cdmsense.camera.CameraTask`` satisfies it): the newest observation."""
 
+    @property
     def latest(self) -> MarkerTruth | None: ...

@@ -222,7 +222,7 @@ class ShapeStream:
         if self.camera is None:
             return
         try:
-            obs: MarkerTruth | None = self.camera.latest()
+            obs: MarkerTruth | None = self.camera.latest
         except Exception as exc:  # a camera fault must not stop the shape
             log.debug("shape stream: camera unreadable: %s", exc)
             return

@@ -1,0 +1,238 @@
+"""``/ws/shape``: the live shape to every browser (DESIGN §6); ``GET /api/shape``: its state.
+
+Each client gets its own bounded queue of frames where the newest wins (``queue`` 1..8,
+default 2), and its own sender task: a slow or stalled client skips frames and never slows the
+daemon or the other clients. Every frame is serialised once, by the stream, for all clients.
+``max_hz`` thins a client's stream (it then gets the newest frame at most that often).
+
+The stream itself is :class:`cdmsense.shape.ShapeStream`. The service runs it when it has one
+(``services.shape``); otherwise this router's lifespan builds one from the services and runs it
+for the app's lifetime, so the stream works in any build that includes this module.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from itertools import count
+from typing import Annotated, Any
+
+from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, WebSocket, status
+from starlette.websockets import WebSocketDisconnect
+
+from cdmsense.api.wsauth import accept_checked
+from cdmsense.bus import Subscription
+from cdmsense.shape import ShapeFrame, ShapeStream
+from cdmsense.shape.ports import TruthCamera
+
+log = logging.getLogger(__name__)
+
+MAX_QUEUE = 8
+
+
+@dataclass
+class ShapeClient:
+    """One connected ``/ws/shape`` client, as ``GET /api/shape`` reports it."""
+
+    id: int
+    peer: str
+    queue: int
+    max_hz: float | None
+    nodelay: bool
+    connected_at: float = field(default_factory=time.time)
+    sent: int = 0
+    skipped: int = 0
+
+
+class ShapeHub:
+    """The stream the API serves and the clients connected to it."""
+
+    def __init__(self, stream: ShapeStream) -> None:
+        self.stream = stream
+        self.clients: dict[int, ShapeClient] = {}
+        self._ids = count(1)
+
+    def new_id(self) -> int:
+        return next(self._ids)
+
+
+def router() -> APIRouter:
+    api = APIRouter(lifespan=_lifespan)
+
+    @api.get("/api/shape", tags=["shape"])
+    async def shape_state(request: Request) -> dict[str, Any]:
+        """The stream's counters, its clients and the latest frame (``null`` before the first)."""
+        hub = _hub(request.app)
+        if hub is None:
+            raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "shape stream not running")
+        latest = hub.stream.latest
+        return {
+            "stream": hub.stream.status(),
+            "clients": [vars(c) for c in hub.clients.values()],
+            "latest": None if latest is None else latest.wire,
+        }
+
+    @api.websocket("/ws/shape")
+    async def shape(
+        websocket: WebSocket,
+        max_hz: Annotated[float | None, Query(gt=0, le=1000)] = None,
+        queue: Annotated[int, Query(ge=1, le=MAX_QUEUE)] = 2,
+    ) -> None:
+        if not await accept_checked(websocket, need_token=False):
+            return
+        hub = _hub(websocket.app)
+        if hub is None:
+            await websocket.close(code=status.WS_1011_INTERNAL_ERROR,
+                                  reason="shape stream not running")
+            return
+        peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
+        client = ShapeClient(hub.new_id(), peer, queue, max_hz, set_nodelay(websocket))
+        hub.clients[client.id] = client
+        sub = hub.stream.subscribe(maxsize=queue)
+        sender = asyncio.create_task(_send_frames(websocket, sub, client),
+                                     name=f"ws-shape-{client.id}-send")
+        receiver = asyncio.create_task(_drain_client(websocket),
+                                       name=f"ws-shape-{client.id}-recv")
+        try:
+            await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (sender, receiver):
+                task.cancel()
+            for task in (sender, receiver):
+                with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect,
+                                         RuntimeError, ConnectionError):
+                    await task
+            client.skipped = sub.dropped
+            sub.close()
+            hub.clients.pop(client.id, None)
+
+    return api
+
+
+async def _send_frames(websocket: WebSocket, sub: Subscription[ShapeFrame],
+                       client: ShapeClient) -> None:
+    interval_s = 0.0 if client.max_hz is None else 1.0 / client.max_hz
+    next_at = 0.0
+    send = websocket.send
+    try:
+        while True:
+            frame = await sub.get()
+            await send({"type": "websocket.send", "text": frame.text})
+            client.sent += 1
+            if interval_s:
+                client.skipped = sub.dropped
+                now = time.monotonic()
+                next_at = max(next_at + interval_s, now)
+                if next_at > now:
+                    await asyncio.sleep(next_at - now)
+    except (WebSocketDisconnect, RuntimeError, ConnectionError):
+        return  # the client went away mid-send; the receiver notices too
+
+
+async def _drain_client(websocket: WebSocket) -> None:
+    """Read (and ignore) what the client sends, to notice when it goes away."""
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+        while True:
+            await websocket.receive_text()
+
+
+def _hub(app: Any) -> ShapeHub | None:
+    hub: ShapeHub | None = getattr(app.state, "shape", None)
+    return hub
+
+
+# --- the stream's lifetime -------------------------------------------------------------------
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    services = app.state.services
+    stream: ShapeStream | None = getattr(services, "shape", None)
+    if stream is not None:
+        app.state.shape = ShapeHub(stream)
+        yield
+        return
+    stream = stream_for(services)
+    app.state.shape = ShapeHub(stream)
+    task = asyncio.create_task(stream.run(), name="shape-stream")
+    try:
+        yield
+    finally:
+        task.cancel("daemon shutting down")
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+def stream_for(services: Any) -> ShapeStream:
+    """A shape stream over the services' rig, estimator and camera."""
+    settings = services.settings
+    estimator = services.estimator
+    return ShapeStream(
+        services.rig,
+        mm_per_count=settings.mm_per_count,
+        section_depths_mm=settings.section_depths_mm,
+        estimator=estimator if callable(getattr(estimator, "predict", None)) else None,
+        camera=truth_camera(services.camera),
+    )
+
+
+def truth_camera(camera: Any) -> TruthCamera | None:
+    """The camera as a :class:`TruthCamera` (its ``latest`` observation), if it has one."""
+    if camera is None:
+        return None
+    if not hasattr(camera, "latest"):
+        log.warning("shape stream: camera %r has no latest observation; no ground truth",
+                    camera)
+        return None
+    cam: TruthCamera = camera
+    return cam
+
+
+# --- TCP_NODELAY ----------------------------------------------------------------------------
+
+
+def set_nodelay(websocket: WebSocket) -> bool:
+    """Turn Nagle off on the client's socket; ``True`` when the socket was found and set.
+
+    ASGI does not expose the transport, so it is found from the server's receive callable
+    (uvicorn's protocol object, bound method, possibly wrapped by middleware closures).
+    asyncio already sets TCP_NODELAY on accepted TCP sockets, but not when the listener was
+    handed over pre-bound with ``proto`` 0 (uvicorn --workers, gunicorn), so we make sure.
+    """
+    transport = _find_transport(getattr(websocket, "_receive", None), depth=0)
+    if transport is None:
+        transport = _find_transport(getattr(websocket, "_send", None), depth=0)
+    sock = None if transport is None else transport.get_extra_info("socket")
+    if sock is None or sock.family not in (socket.AF_INET, socket.AF_INET6):
+        return False
+    try:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return bool(sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
+    except OSError:
+        return False
+
+
+def _find_transport(fn: Any, depth: int) -> asyncio.BaseTransport | None:
+    if fn is None or depth > 6:
+        return None
+    owner = getattr(fn, "__self__", None)
+    transport = getattr(owner, "transport", None)
+    if isinstance(transport, asyncio.BaseTransport):
+        return transport
+    for cell in getattr(fn, "__closure__", None) or ():
+        try:
+            inner = cell.cell_contents
+        except ValueError:
+            continue
+        if callable(inner):
+            found = _find_transport(inner, depth + 1)
+            if found is not None:
+                return found
+    wrapped = getattr(fn, "__wrapped__", None)
+    return None if wrapped is None else _find_transport(wrapped, depth + 1)
