@@ -1,0 +1,74 @@
+"""Marker segmentation and sub-pixel centroids on rendered frames with known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from cdmsense.sim.camera_render import CameraScene, RenderedFrame
+from cdmsense.vision.config import HsvRange, MarkerDetectionConfig
+from cdmsense.vision.markers import MarkerDetection, MarkerDetector, hsv_mask
+
+Frames = list[tuple[CameraScene, RenderedFrame]]
+
+
+def _centroid_errors_px(detector: MarkerDetector, frames: Frames) -> np.ndarray:
+    errors = []
+    for _, frame in frames:
+        found = detector.detect(frame.image)
+        assert len(found.red) == 5 and len(found.blue) == 2
+        for points, truth in (
+            (MarkerDetection.points(found.red), frame.joints_px),
+            (MarkerDetection.points(found.blue), frame.base_markers_px),
+        ):
+            distance = np.linalg.norm(points[:, None] - truth[None], axis=2)
+            errors.extend(distance.min(axis=0))
+    return np.asarray(errors)
+
+
+def test_centroid_error_mean_below_five_hundredths_of_a_pixel(bend_frames: Frames) -> None:
+    errors = _centroid_errors_px(MarkerDetector(), bend_frames)
+    assert len(errors) == 7 * len(bend_frames)
+    assert errors.mean() <= 0.05
+    assert errors.max() <= 0.1
+
+
+def test_plain_contour_moments_are_sub_pixel_too(bend_frames: Frames) -> None:
+    errors = _centroid_errors_px(
+        MarkerDetector(MarkerDetectionConfig(centroid="contour")), bend_frames
+    )
+    assert errors.mean() <= 0.1
+    assert errors.max() <= 0.25
+
+
+def test_coarse_to_fine_finds_the_same_blobs_as_the_full_frame(bend_frames: Frames) -> None:
+    detector = MarkerDetector()
+    for _, frame in bend_frames[::4]:
+        fast, full = detector.detect(frame.image), detector.detect_full_frame(frame.image)
+        for a, b in ((fast.red, full.red), (fast.blue, full.blue)):
+            pa, pb = MarkerDetection.points(a), MarkerDetection.points(b)
+            assert len(pa) == len(pb)
+            assert np.linalg.norm(pa[:, None] - pb[None], axis=2).min(axis=1).max() < 1e-9
+
+
+def test_red_hue_range_wraps_through_zero() -> None:
+    hsv = np.array([[[175, 200, 200], [4, 200, 200], [90, 200, 200], [0, 30, 200]]], np.uint8)
+    mask = hsv_mask(hsv, MarkerDetectionConfig().red)
+    assert mask[0].tolist() == [255, 255, 0, 0]
+
+
+def test_thresholds_are_validated() -> None:
+    with pytest.raises(ValidationError):
+        HsvRange(hue_min=10, hue_max=20, saturation_min=200, saturation_max=100, value_min=0)
+    with pytest.raises(ValidationError):
+        MarkerDetectionConfig.model_validate({"red": {"hue_min": 0}, "bogus": 1})
+    with pytest.raises(ValidationError):
+        MarkerDetectionConfig(min_area_px=500, max_area_px=100)
+
+
+def test_a_small_red_speck_is_not_a_marker(bent_frame: tuple[CameraScene, RenderedFrame]) -> None:
+    _, frame = bent_frame
+    image = frame.image.copy()
+    image[200:205, 1700:1705] = (30, 30, 200)  # 25 px², below min_area_px
+    assert len(MarkerDetector().detect(image).red) == 5
