@@ -1,4 +1,4 @@
-"""CDMSense: acquisition daemon and dashboard for shape sensing with sliding resistive flex sensors."""
+"""CDMSense: acquisition daemon and dashboard for shape sensing with sliding flex sensors."""
 
 from importlib.metadata import PackageNotFoundError, version
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+
 from support.daemon import running_daemon, start_daemon, wait_until
 
 pytestmark = pytest.mark.slow

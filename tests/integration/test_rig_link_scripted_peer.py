@@ -124,7 +124,7 @@ async def test_missing_ack_times_out_with_a_clear_error(peer: ScriptedPeer,
 
 async def test_bounds_checked_before_sending(peer: ScriptedPeer, link: RigLink) -> None:
     await handshake(peer, link)
-    with pytest.raises(ValueError, match="outside 0..1440"):
+    with pytest.raises(ValueError, match=r"outside 0\.\.1440"):
         await link.move("A", 1441)
     assert link.counters.commands_sent == 0
 
