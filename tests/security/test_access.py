@@ -8,6 +8,7 @@ covered without anyone remembering to add it here.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 import httpx
 import pytest
 import websockets
+
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
 pytestmark = pytest.mark.slow
@@ -97,10 +99,8 @@ async def _ws_admitted(url: str, origin: str | None) -> bool:
     headers = {"Origin": origin} if origin else {}
     try:
         async with websockets.connect(url, additional_headers=headers, open_timeout=5) as ws:
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(ws.recv(), 0.5)
-            except TimeoutError:
-                pass
             return True
     except websockets.exceptions.ConnectionClosed as exc:
         return exc.rcvd is None or exc.rcvd.code != 1008
