@@ -12,7 +12,7 @@
  *   P <cyc> <A|B|L|R> <+1|-1>          a step pulse (rising STEP edge) and its direction
  *   U <cyc> <line>                     a complete line the firmware sent, <cyc> at its '$'
  *   E <cyc> <L|R> <count>              an encoder reached the count it was sent to
- *   T <cyc>                            answer to `time`
+ *   T <cyc>                            answer to `time`, and every --tick-us of simulated time
  *   M <addr> <hex bytes>               answer to `peek`
  *   X <cyc> <reason>                   the simulation stopped (firmware crashed or `quit`)
  * stdin (model -> harness):
@@ -21,12 +21,19 @@
  *                                      into quadrature edges at most --edge-hz edges per second
  *   pin <port><bit> <0|1>              drive an input pin, e.g. `pin D7 1` opens the e-stop
  *   time | peek <addr> <len> | reset | tap <0|1> | quit
+ *   sync                               with --lockstep: the model has taken the last step pulse
+ *                                      in and updated the inputs; the simulation goes on
+ *
+ * With --lockstep the simulation pauses after every step pulse until the model answers `sync`, so
+ * that what the model does with a step (an encoder moving with the rack it drives) reaches the
+ * firmware's pins as promptly as it would on the bench, however slow the model is.
  */
 #define _GNU_SOURCE
 #include <errno.h>
 #include <fcntl.h>
 #include <getopt.h>
 #include <inttypes.h>
+#include <poll.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -83,6 +90,7 @@ typedef struct {
 } encoder_t;
 static encoder_t enc[2];
 static avr_cycle_count_t edge_cycles;
+static avr_cycle_count_t tick_cycles;
 
 static uint32_t adc_mv[16];
 static int adc_set[16];
@@ -90,6 +98,8 @@ static int adc_set[16];
 static char ctl_buf[4096];
 static size_t ctl_len;
 static volatile sig_atomic_t stop_requested;
+static int lockstep;
+static int awaiting_sync;
 
 static void out(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
 static void out(const char *fmt, ...)
@@ -274,9 +284,12 @@ static void step_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	(void)irq;
 	int ch = (int)(intptr_t)param;
 	int level = value ? 1 : 0;
-	if (level && !step_state[ch])
+	if (level && !step_state[ch]) {
 		out("P %" PRIu64 " %c %s", (uint64_t)avr->cycle, SIL_STEP_NAME[ch],
 		    dir_state[ch] ? "+1" : "-1");
+		if (lockstep)
+			awaiting_sync++;
+	}
 	step_state[ch] = level;
 }
 
@@ -306,6 +319,14 @@ static avr_cycle_count_t encoder_tick(struct avr_t *a, avr_cycle_count_t when, v
 		encoder_drive(e); /* one edge: exactly one of A, B changes */
 	}
 	return when + edge_cycles;
+}
+
+static avr_cycle_count_t tick(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+	(void)a;
+	(void)param;
+	out("T %" PRIu64, (uint64_t)when);
+	return when + tick_cycles;
 }
 
 static void apply_inputs(void)
@@ -366,10 +387,27 @@ static void control_line(char *line)
 	} else if (!strcmp(word, "reset")) {
 		avr_reset(avr);
 		apply_inputs();
+	} else if (!strcmp(word, "sync")) {
+		if (awaiting_sync > 0)
+			awaiting_sync--;
 	} else if (!strcmp(word, "quit")) {
 		stop_requested = 1;
 	} else {
 		fprintf(stderr, "cdm_sil: unknown control line: %s\n", line);
+	}
+}
+
+static void control_service(void);
+
+/* Blocks until the model has answered every step pulse with `sync` (or went away). */
+static void wait_for_sync(void)
+{
+	fflush(stdout);
+	while (awaiting_sync > 0 && !stop_requested) {
+		struct pollfd pfd = {.fd = STDIN_FILENO, .events = POLLIN};
+		if (poll(&pfd, 1, 1000) < 0 && errno != EINTR)
+			die("poll: %s", strerror(errno));
+		control_service();
 	}
 }
 
@@ -414,16 +452,18 @@ static void on_signal(int sig)
 
 static void quiet_logger(avr_t *a, const int level, const char *format, va_list ap)
 {
-	if (!a || level <= (a ? a->log : LOG_ERROR))
+	if (level <= (a ? a->log : LOG_ERROR))
 		vfprintf(stderr, format, ap);
 }
 
 static void usage(void)
 {
-	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] FIRMWARE.elf\n"
+	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--tick-us N] FIRMWARE.elf\n"
 			"  --speed X    simulated seconds per real second (default 1; 0: no throttle)\n"
 			"  --link PATH  also make PATH a symlink to the pseudo-terminal\n"
-			"  --edge-hz N  fastest quadrature edge rate generated (default 20000)\n");
+			"  --edge-hz N  fastest quadrature edge rate generated (default 20000)\n"
+			"  --lockstep   pause after each step pulse until the model answers `sync`\n"
+			"  --tick-us N  report the simulated time every N us (default 5000; 0: never)\n");
 	exit(2);
 }
 
@@ -431,21 +471,26 @@ int main(int argc, char **argv)
 {
 	double speed = 1.0;
 	long edge_hz = 20000;
+	long tick_us = 5000;
 	static const struct option opts[] = {{"speed", required_argument, 0, 's'},
 					     {"link", required_argument, 0, 'l'},
 					     {"edge-hz", required_argument, 0, 'e'},
+					     {"tick-us", required_argument, 0, 't'},
+					     {"lockstep", no_argument, 0, 'k'},
 					     {"help", no_argument, 0, 'h'},
 					     {0, 0, 0, 0}};
 	int c;
-	while ((c = getopt_long(argc, argv, "s:l:e:h", opts, NULL)) != -1) {
+	while ((c = getopt_long(argc, argv, "s:l:e:t:kh", opts, NULL)) != -1) {
 		switch (c) {
 		case 's': speed = atof(optarg); break;
 		case 'l': link_path = optarg; break;
 		case 'e': edge_hz = atol(optarg); break;
+		case 't': tick_us = atol(optarg); break;
+		case 'k': lockstep = 1; break;
 		default: usage();
 		}
 	}
-	if (optind != argc - 1 || speed < 0 || edge_hz < 1 || edge_hz > 200000)
+	if (optind != argc - 1 || speed < 0 || edge_hz < 1 || edge_hz > 200000 || tick_us < 0)
 		usage();
 
 	setvbuf(stdout, NULL, _IOFBF, 1 << 16);
@@ -498,6 +543,9 @@ int main(int argc, char **argv)
 	drive_pin(SIL_ESTOP, 0); /* e-stop contact closed */
 	edge_cycles = F_CPU_HZ / (unsigned long)edge_hz;
 	avr_cycle_timer_register(avr, edge_cycles, encoder_tick, NULL);
+	tick_cycles = (avr_cycle_count_t)tick_us * (F_CPU_HZ / 1000000UL);
+	if (tick_cycles)
+		avr_cycle_timer_register(avr, tick_cycles, tick, NULL);
 
 	pty_open();
 	fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
@@ -514,9 +562,11 @@ int main(int argc, char **argv)
 		const avr_cycle_count_t slice_end = avr->cycle + 1600;
 		while (avr->cycle < slice_end) {
 			state = avr_run(avr);
-			if (state == cpu_Done || state == cpu_Crashed)
+			if (state == cpu_Done || state == cpu_Crashed || awaiting_sync)
 				break;
 		}
+		if (awaiting_sync)
+			wait_for_sync();
 		if (state == cpu_Done || state == cpu_Crashed) {
 			why = state == cpu_Done ? "done" : "crashed";
 			break;
