@@ -54,6 +54,7 @@ class CdmKinematics:
         self._v = np.zeros(params.n_notches, dtype=np.float64)
         self._range_rad = math.radians(params.tip_range_deg)
         self._notch_rad = np.zeros(params.n_notches, dtype=np.float64)
+        self._index_cumulatives()
 
     # --- state ------------------------------------------------------------------------------
 
@@ -63,6 +64,19 @@ class CdmKinematics:
         self._v = play_update(self._v, u, self._play)
         x = np.clip(self._v / (1.0 - self._play), -1.0, 1.0)
         self._notch_rad = self._weights * self._range_rad * shape_function(x, self._p.stiffening)
+        self._index_cumulatives()
+
+    def _index_cumulatives(self) -> None:
+        # Cumulative bends (signed, positive part, negative part) at the notch boundaries, as
+        # plain floats: the sensors and encoders ask for them at every sample.
+        theta = self._notch_rad
+        pos, neg = np.clip(theta, 0.0, None), np.clip(-theta, 0.0, None)
+        self._theta: list[float] = theta.tolist()
+        self._theta_pos: list[float] = pos.tolist()
+        self._theta_neg: list[float] = neg.tolist()
+        self._cum: list[float] = np.concatenate(([0.0], np.cumsum(theta))).tolist()
+        self._cum_pos: list[float] = np.concatenate(([0.0], np.cumsum(pos))).tolist()
+        self._cum_neg: list[float] = np.concatenate(([0.0], np.cumsum(neg))).tolist()
 
     @property
     def notch_angles_rad(self) -> FloatArray:
@@ -78,7 +92,30 @@ class CdmKinematics:
 
     def angle_at_rad(self, arc_mm: float) -> float:
         """Accumulated bend from the base to arc length ``arc_mm`` (clipped to the CDM)."""
-        return float(np.dot(self._overlap(0.0, arc_mm), self._notch_rad))
+        i, frac = self._locate(arc_mm)
+        return self._cum[i] + frac * self._theta[i]
+
+    def bend_parts_between_rad(self, start_mm: float, end_mm: float) -> tuple[float, float]:
+        """``(toward +y, toward -y)`` total bend inside the arc ``[start_mm, end_mm]``, both >= 0.
+
+        Partial notches count by their overlap, as in :meth:`bend_between_rad`.
+        """
+        if end_mm <= start_mm:
+            return (0.0, 0.0)
+        i0, f0 = self._locate(start_mm)
+        i1, f1 = self._locate(end_mm)
+        pos = (self._cum_pos[i1] + f1 * self._theta_pos[i1]) - (
+            self._cum_pos[i0] + f0 * self._theta_pos[i0])
+        neg = (self._cum_neg[i1] + f1 * self._theta_neg[i1]) - (
+            self._cum_neg[i0] + f0 * self._theta_neg[i0])
+        return (max(0.0, pos), max(0.0, neg))
+
+    def _locate(self, arc_mm: float) -> tuple[int, float]:
+        """Notch index and fraction into it of an arc length (clipped to the CDM)."""
+        n = self._p.n_notches
+        x = min(max(arc_mm, 0.0), self._p.cdm_length_mm) / self._p.notch_length_mm
+        i = min(int(x), n - 1)
+        return i, x - i
 
     def bend_between_rad(self, start_mm: float, end_mm: float) -> FloatArray:
         """Per-notch bend inside the arc ``[start_mm, end_mm]`` (partial notches scaled)."""

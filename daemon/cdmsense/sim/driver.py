@@ -49,6 +49,8 @@ class FirmwareDriver:
             delay = self.firmware.next_deadline() - self.clock.now()
             if delay > 0 and not self._inbox:
                 await self._wait(delay)
+            else:  # behind schedule (a fast clock): still let the rest of the loop run
+                await asyncio.sleep(0)
 
     def _step(self, sink: Sink) -> None:
         if self._inbox:

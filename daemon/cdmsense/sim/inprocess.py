@@ -181,12 +181,14 @@ async def running_inprocess_twin(
     *,
     closed_error: ClosedError = TwinPortClosed,
     reset_on_open: bool = True,
+    tx_buffer_bytes: int = TX_BUFFER_BYTES,
 ) -> AsyncIterator[InProcessTwin]:
     """Build a twin on ``clock`` and run its driver for the duration of the ``async with``."""
     world = TwinWorld(params, clock)
     firmware = TwinFirmware(world, clock, params)
     driver = FirmwareDriver(firmware, clock)
-    opener = InProcessPortOpener(driver, closed_error=closed_error, reset_on_open=reset_on_open)
+    opener = InProcessPortOpener(driver, closed_error=closed_error, reset_on_open=reset_on_open,
+                                 tx_buffer_bytes=tx_buffer_bytes)
     task = asyncio.create_task(opener.run(), name="sim-inprocess-driver")
     try:
         yield InProcessTwin(world, firmware, driver, opener)

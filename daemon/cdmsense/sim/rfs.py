@@ -21,6 +21,7 @@ the firmware averages ``oversample`` reads, so samples carry decimals. Pure nump
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -81,9 +82,10 @@ class RfsChannel:
         self._static_ohm = params.rfs_flat_ohm
         self._lag_ohm = params.rfs_flat_ohm
 
-    def update(self, notch_bend_rad: npt.NDArray[np.float64], dt_s: float) -> None:
-        """Take the covered notch bends, then let the creep relax for ``dt_s`` seconds."""
-        own, other = bend_exposure_rad(notch_bend_rad, self.side)
+    def update(self, own_rad: float, other_rad: float, dt_s: float) -> None:
+        """Take the exposures (toward / away from its side, see :func:`bend_exposure_rad`),
+        then let the creep relax for ``dt_s`` seconds."""
+        own, other = own_rad, other_rad
         h = self._p.rfs_hysteresis_rad
         self._own = min(max(self._own, own - h), own + h)
         self._other = min(max(self._other, other - h), other + h)
@@ -105,10 +107,9 @@ class RfsChannel:
         """The resistance the sensor will reach if nothing changes (creep fully relaxed)."""
         return self._static_ohm
 
-    def read_adc(self, rng: np.random.Generator) -> float:
-        """One oversampled sample: the mean of ``oversample`` noisy, integer ADC reads."""
-        p = self._p
-        clean = divider_adc(self.resistance_ohm, p)
-        reads = np.clip(np.rint(clean + rng.normal(0.0, p.adc_noise_lsb, p.oversample)),
-                        0, p.adc_max)
-        return float(reads.mean())
+    def read_adc(self, noise_lsb: Sequence[float]) -> float:
+        """One oversampled sample: the mean of noisy, integer ADC reads, one per noise value."""
+        clean = divider_adc(self.resistance_ohm, self._p)
+        top = self._p.adc_max
+        total = sum(min(max(round(clean + n), 0), top) for n in noise_lsb)
+        return total / len(noise_lsb)

@@ -111,10 +111,11 @@ class TwinWorld:
         remaining = t_s - self._t
         while remaining > 0:
             h = min(remaining, self.params.max_substep_s) if self.moving else remaining
-            for act in self._actuators.values():
-                act.step(h)
-            self._cdm.update(self._actuators["A"].position_steps,
-                             self._actuators["B"].position_steps)
+            if self.actuators_moving:
+                for act in self._actuators.values():
+                    act.step(h)
+                self._cdm.update(self._actuators["A"].position_steps,
+                                 self._actuators["B"].position_steps)
             for side, rack in self._racks.items():
                 rack.step(h, self._delta_e_fn(side))
             self._settle(h)
@@ -222,7 +223,9 @@ class TwinWorld:
 
     def rfs_adc(self) -> tuple[float, float]:
         """``(rl, rr)``: one oversampled, noisy ADC sample of each divider (draws from the rng)."""
-        return (self._rfs["L"].read_adc(self._rng), self._rfs["R"].read_adc(self._rng))
+        noise = self._rng.normal(0.0, self.params.adc_noise_lsb,
+                                 (2, self.params.oversample)).tolist()
+        return (self._rfs["L"].read_adc(noise[0]), self._rfs["R"].read_adc(noise[1]))
 
     @property
     def tip_angle_deg(self) -> float:
@@ -278,5 +281,7 @@ class TwinWorld:
     def _settle(self, dt_s: float) -> None:
         for side, rfs in self._rfs.items():
             start, end = active_region_mm(self._racks[side].tip_depth_mm, self.params)
-            rfs.update(self._cdm.bend_between_rad(start, end), dt_s)
+            pos, neg = self._cdm.bend_parts_between_rad(start, end)
+            own, other = (pos, neg) if SIDE_SIGN[side] > 0 else (neg, pos)
+            rfs.update(own, other, dt_s)
 

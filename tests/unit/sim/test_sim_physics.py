@@ -281,3 +281,19 @@ def test_params_are_validated_and_frozen() -> None:
         TwinParams(marker_notches=(5, 10, 15, 20))
     with pytest.raises(dataclasses.FrozenInstanceError):
         P.seed = 3  # type: ignore[misc]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, P.max_steps), st.integers(0, P.max_steps),
+       st.floats(-10, 120), st.floats(-10, 120))
+def test_fast_cumulative_bends_match_the_per_notch_overlap(
+    a: int, b: int, start: float, end: float
+) -> None:
+    kin = CdmKinematics(P)
+    kin.update(a, b)
+    per_notch = kin.bend_between_rad(start, end)
+    pos, neg = kin.bend_parts_between_rad(start, end)
+    assert pos == pytest.approx(float(np.clip(per_notch, 0, None).sum()), abs=1e-9)
+    assert neg == pytest.approx(float(np.clip(-per_notch, 0, None).sum()), abs=1e-9)
+    assert kin.angle_at_rad(end) == pytest.approx(float(kin.bend_between_rad(0, end).sum()),
+                                                  abs=1e-9)
