@@ -5,6 +5,7 @@
 #   make VARIANT=stepdir    one variant: stepdir | stepdir-slide | mshield | mshield-slide
 #   make sil                the SIL harness, firmware/sil/build/cdm_sil
 #   make clean
+#   make V=1                the full compiler command lines
 #
 # Options of a variant beyond the presets: make VARIANT=stepdir EXTRA_DEFS="-DCDM_JOYSTICK=1"
 # (a different EXTRA_DEFS needs `make clean` first).
@@ -28,6 +29,12 @@ VARIANTS  := stepdir stepdir-slide mshield
 
 VARIANT ?=
 EXTRA_DEFS ?=
+V ?= 0
+ifeq ($(V),0)
+Q := @
+else
+Q :=
+endif
 
 defs_stepdir       := -DCDM_DRIVER=CDM_DRIVER_STEPDIR -DCDM_SLIDE=0
 defs_stepdir-slide := -DCDM_DRIVER=CDM_DRIVER_STEPDIR -DCDM_SLIDE=1
@@ -81,34 +88,38 @@ variant: $(B)/cdm_rig.hex
 	  flash, 100*flash/253952, ram, 100*ram/8192 }'
 
 $(B)/cdm_rig.hex: $(B)/cdm_rig.elf
-	$(OBJCOPY) -O ihex -R .eeprom $< $@
+	$(Q)$(OBJCOPY) -O ihex -R .eeprom $< $@
 
 $(B)/cdm_rig.elf: $(OWN_OBJS) $(B)/core.a
-	$(CC) $(LDFLAGS) -o $@ $(OWN_OBJS) $(B)/core.a -lm
+	@echo "  LD    $(VARIANT)/cdm_rig.elf"
+	$(Q)$(CC) $(LDFLAGS) -o $@ $(OWN_OBJS) $(B)/core.a -lm
 
 $(B)/core.a: $(CORE_OBJS)
-	rm -f $@
-	avr-ar rcs $@ $^
+	@echo "  AR    $(VARIANT)/core.a (Arduino core$(if $(LIB_CXX), + Wire))"
+	$(Q)rm -f $@
+	$(Q)avr-ar rcs $@ $^
 
 # The sketch: the .ino is C++ with Arduino.h in front, as the IDE builds it.
 $(B)/cdm_rig.ino.o: $(SKETCH)/cdm_rig.ino | $(B)/sketch
-	$(CXX) -c -x c++ -include Arduino.h $(COMMON) $(CFLAGS_CXX) $(OWN_WARN) $(DEFS) $(INCS) $< -o $@
+	@echo "  CXX   $(VARIANT)/cdm_rig.ino"
+	$(Q)$(CXX) -c -x c++ -include Arduino.h $(COMMON) $(CFLAGS_CXX) $(OWN_WARN) $(DEFS) $(INCS) $< -o $@
 $(B)/sketch/%.cpp.o: $(SKETCH)/%.cpp | $(B)/sketch
-	$(CXX) -c $(COMMON) $(CFLAGS_CXX) $(OWN_WARN) $(DEFS) $(INCS) $< -o $@
+	@echo "  CXX   $(VARIANT)/$(notdir $<)"
+	$(Q)$(CXX) -c $(COMMON) $(CFLAGS_CXX) $(OWN_WARN) $(DEFS) $(INCS) $< -o $@
 
 $(B)/core/%.c.o: $(CORE_DIR)/%.c | $(B)/core
-	$(CC) -c $(COMMON) $(CFLAGS_C) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
+	$(Q)$(CC) -c $(COMMON) $(CFLAGS_C) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
 $(B)/core/%.cpp.o: $(CORE_DIR)/%.cpp | $(B)/core
-	$(CXX) -c $(COMMON) $(CFLAGS_CXX) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
+	$(Q)$(CXX) -c $(COMMON) $(CFLAGS_CXX) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
 $(B)/core/%.S.o: $(CORE_DIR)/%.S | $(B)/core
-	$(CC) -c -x assembler-with-cpp $(COMMON) $(DEFS) $(INCS) $< -o $@
+	$(Q)$(CC) -c -x assembler-with-cpp $(COMMON) $(DEFS) $(INCS) $< -o $@
 $(B)/lib/%.c.o: $(WIRE_DIR)/%.c | $(B)/lib/utility
-	$(CC) -c $(COMMON) $(CFLAGS_C) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
+	$(Q)$(CC) -c $(COMMON) $(CFLAGS_C) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
 $(B)/lib/%.cpp.o: $(WIRE_DIR)/%.cpp | $(B)/lib/utility
-	$(CXX) -c $(COMMON) $(CFLAGS_CXX) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
+	$(Q)$(CXX) -c $(COMMON) $(CFLAGS_CXX) $(CORE_WARN) $(DEFS) $(INCS) $< -o $@
 
 $(B)/sketch $(B)/core $(B)/lib/utility:
-	mkdir -p $@
+	$(Q)mkdir -p $@
 
 -include $(wildcard $(B)/*.d $(B)/*/*.d $(B)/*/*/*.d)
 endif
