@@ -81,7 +81,6 @@ async def test_hello_and_samples_at_20_hz_then_move_ack_done(tmp_path: Path) -> 
 async def test_unplug_fails_the_reader_and_replug_repoints_the_link(tmp_path: Path) -> None:
     link = tmp_path / "rig.tty"
     async with running_twin(link) as twin:
-        first_path = twin.path
         ser = serial.Serial(str(link), 115200, timeout=0.05)
         try:
             assert await asyncio.to_thread(read_lines, ser, 0.3)
