@@ -1,0 +1,196 @@
+// Models (registry, active model, its Table I and per-joint error plot, activate another) and
+// the camera (annotated stream, calibrate, the calibration result).
+import { get, post, describe, fieldErrors } from "./api.js";
+import { $, setText, markUnavailable, num, toast } from "./ui.js";
+
+const listOf = (data, key) => (Array.isArray(data) ? data : data?.[key] || data?.items || []);
+const esc = (s) => String(s ?? "").replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[c]);
+
+/** Per-joint mean and SE (mm) and totals from a model's metrics, whatever their exact names. */
+export function tableOne(model) {
+  const m = model.metrics || model.meta?.metrics || model.sidecar?.metrics || {};
+  const pick = (...names) => { for (const n of names) if (m[n] != null) return m[n]; return null; };
+  let mean = pick("per_joint_mean_mm", "joint_mean_mm", "mean_mm_per_joint", "per_joint_mean");
+  let se = pick("per_joint_se_mm", "joint_se_mm", "se_mm_per_joint", "per_joint_se");
+  const joints = pick("per_joint", "joints");
+  if (!mean && Array.isArray(joints)) {
+    mean = joints.map((j) => j.mean_mm ?? j.mean);
+    se = joints.map((j) => j.se_mm ?? j.se);
+  }
+  return {
+    mean: Array.isArray(mean) ? mean : null, se: Array.isArray(se) ? se : null,
+    total: pick("mean_mm", "total_mean_mm", "mean_error_mm"), totalSe: pick("se_mm", "total_se_mm"),
+    r2: pick("r2", "R2", "r_squared"),
+  };
+}
+
+export class ModelsPanel {
+  constructor() {
+    this.panel = $("#panel-models");
+  }
+
+  async init() { await this.refresh(); }
+
+  async refresh() {
+    let data;
+    try {
+      data = await get("/api/models");
+    } catch (err) {
+      if (err.notAvailable) markUnavailable(this.panel);
+      else this.message(describe(err), "bad");
+      return;
+    }
+    const models = listOf(data, "models");
+    const activeName = data?.active?.name ?? data?.active ?? models.find((m) => m.active)?.name;
+    const body = $("#models-table tbody");
+    if (!models.length) {
+      body.innerHTML = '<tr><td colspan="5" class="muted">no models in the registry</td></tr>';
+    } else {
+      body.innerHTML = models.map((m) => {
+        const t = tableOne(m);
+        const active = m.name === activeName;
+        return `<tr class="${active ? "active" : ""}"><td>${esc(m.name)}</td>` +
+          `<td class="small">${esc(m.dataset?.name ?? m.dataset ?? m.meta?.dataset?.name ?? "")}</td>` +
+          `<td>${num(t.total, 3)}</td><td>${num(t.r2, 4)}</td>` +
+          `<td>${active ? '<span class="muted">active</span>' : `<button type="button" data-activate="${esc(m.name)}">Activate</button>`}</td></tr>`;
+      }).join("");
+      for (const btn of body.querySelectorAll("[data-activate]")) {
+        btn.addEventListener("click", () => this.activate(btn.dataset.activate));
+      }
+    }
+    const active = models.find((m) => m.name === activeName);
+    this.detail(active);
+  }
+
+  detail(model) {
+    setText("#model-title", model ? `Active model: ${model.name}` : "No active model — the shape comes from the camera");
+    const table = $("#table1");
+    const canvas = $("#model-plot");
+    if (!model) { table.innerHTML = ""; canvas.classList.add("hidden"); return; }
+    const t = tableOne(model);
+    if (!t.mean) { table.innerHTML = '<tr><td class="muted">no per-joint metrics in the sidecar</td></tr>'; canvas.classList.add("hidden"); return; }
+    table.innerHTML = `<caption class="small muted">Table I — joint errors</caption>` +
+      `<tr><th>joint</th>${t.mean.map((_, i) => `<th>${i + 1}</th>`).join("")}<th>total</th></tr>` +
+      `<tr><th>mean mm</th>${t.mean.map((v) => `<td>${num(v, 3)}</td>`).join("")}<td>${num(t.total, 3)}</td></tr>` +
+      `<tr><th>SE mm</th>${(t.se || []).map((v) => `<td>${num(v, 3)}</td>`).join("")}<td>${num(t.totalSe, 3)}</td></tr>`;
+    canvas.classList.remove("hidden");
+    requestAnimationFrame(() => drawBars(canvas, t.mean, t.se || []));
+  }
+
+  async activate(name) {
+    try {
+      await post(`/api/models/${encodeURIComponent(name)}/activate`);
+      toast(`model ${name} active`);
+      this.message(`${name} activated`, "ok");
+    } catch (err) {
+      this.message(`activate ${name}: ${describe(err)}`, "bad");
+    }
+    await this.refresh();
+  }
+
+  message(text, kind = "") {
+    const el = $("#models-msg");
+    el.textContent = text;
+    el.className = `msg ${kind}`;
+  }
+}
+
+function drawBars(canvas, mean, se) {
+  const dpr = window.devicePixelRatio || 1;
+  const w = (canvas.width = Math.round(canvas.clientWidth * dpr));
+  const h = (canvas.height = Math.round(canvas.clientHeight * dpr));
+  const ctx = canvas.getContext("2d");
+  ctx.clearRect(0, 0, w, h);
+  const top = Math.max(...mean.map((m, i) => m + (se[i] || 0)), 0.1) * 1.15;
+  const left = 36 * dpr;
+  const bottom = 18 * dpr;
+  const bw = (w - left) / mean.length;
+  ctx.font = `${10 * dpr}px system-ui, sans-serif`;
+  ctx.fillStyle = "#8b98a6";
+  ctx.textAlign = "right";
+  ctx.textBaseline = "middle";
+  for (const frac of [0, 0.5, 1]) {
+    const y = h - bottom - frac * (h - bottom - 6 * dpr);
+    ctx.fillText((top * frac).toFixed(2), left - 6 * dpr, y);
+    ctx.strokeStyle = "rgba(255,255,255,0.08)";
+    ctx.beginPath(); ctx.moveTo(left, y); ctx.lineTo(w, y); ctx.stroke();
+  }
+  const yOf = (v) => h - bottom - (v / top) * (h - bottom - 6 * dpr);
+  mean.forEach((m, i) => {
+    const x = left + i * bw + bw * 0.25;
+    ctx.fillStyle = "#4aa3ff";
+    ctx.fillRect(x, yOf(m), bw * 0.5, yOf(0) - yOf(m));
+    if (se[i]) {
+      ctx.strokeStyle = "#dce3ea";
+      ctx.beginPath();
+      ctx.moveTo(x + bw * 0.25, yOf(m - se[i])); ctx.lineTo(x + bw * 0.25, yOf(m + se[i]));
+      ctx.stroke();
+    }
+    ctx.fillStyle = "#8b98a6";
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    ctx.fillText(`joint ${i + 1}`, x + bw * 0.25, h - bottom + 4 * dpr);
+  });
+}
+
+export class CameraPanel {
+  constructor() {
+    this.panel = $("#panel-camera");
+    $("#calib-form").addEventListener("submit", (e) => { e.preventDefault(); this.calibrate(); });
+  }
+
+  async init() {
+    const img = $("#camera-img");
+    try {
+      const r = await fetch("/api/camera/snapshot.jpg", { credentials: "same-origin" });
+      if (r.status === 404) {
+        const body = await r.json().catch(() => null);
+        if (body?.detail === "Not Found") { markUnavailable(this.panel); return; }
+      }
+      if (r.ok) {
+        img.src = "/api/camera/stream";
+        setText("#camera-note", "");
+        img.addEventListener("error", () => { img.removeAttribute("src"); setText("#camera-note", "camera stream lost — reload to retry"); }, { once: true });
+      } else {
+        setText("#camera-note", `camera off (${r.status})`);
+        setTimeout(() => this.init(), 10000);
+      }
+    } catch {
+      setTimeout(() => this.init(), 5000);
+      return;
+    }
+    await this.loadCalibration();
+  }
+
+  async loadCalibration() {
+    try {
+      this.renderCalibration(await get("/api/calibration"));
+    } catch (err) {
+      $("#calib-result").innerHTML = `<dt>calibration</dt><dd>${err.notAvailable ? "not available in this build" : esc(describe(err))}</dd>`;
+    }
+  }
+
+  renderCalibration(c) {
+    const cal = c?.camera ?? c?.calibration ?? c;
+    if (!cal || typeof cal !== "object") { $("#calib-result").innerHTML = "<dt>calibration</dt><dd>none yet</dd>"; return; }
+    const keep = ["rms_px", "reprojection_error_px", "px_per_mm", "pattern", "square_mm", "image_size", "n_images", "created_at"];
+    const rows = Object.entries(cal).filter(([k, v]) => keep.includes(k) || (typeof v !== "object" && !String(k).includes("matrix")));
+    $("#calib-result").innerHTML = rows.slice(0, 10).map(([k, v]) =>
+      `<dt>${esc(k.replaceAll("_", " "))}</dt><dd class="mono">${esc(typeof v === "number" ? +v.toFixed(4) : Array.isArray(v) ? v.join(" × ") : v)}</dd>`).join("");
+  }
+
+  async calibrate() {
+    const f = $("#calib-form").elements;
+    const body = { pattern: f.pattern.value, square_mm: Number(f.square_mm.value) };
+    setText('[data-err="calib"]', "calibrating …");
+    try {
+      const result = await post("/api/calibration/camera", body);
+      setText('[data-err="calib"]', "");
+      toast("camera calibrated");
+      this.renderCalibration(result);
+    } catch (err) {
+      const errors = fieldErrors(err);
+      setText('[data-err="calib"]', Object.entries(errors).map(([k, v]) => (k === "_form" ? v : `${k}: ${v}`)).join("; "));
+    }
+  }
+}

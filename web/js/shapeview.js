@@ -1,0 +1,279 @@
+// The live shape on a canvas: millimetre grid and axes, the predicted curve and joints, the
+// camera's truth, per-joint error, the tip angle. Redrawn on requestAnimationFrame when a new
+// frame has arrived (or the canvas was resized), so it is smooth at any stream rate.
+
+const CDM_LENGTH_MM = 102.14;
+const CDM_OD_MM = 18;
+const VIEW = { xMin: -12, xMax: 114, yMin: -92, yMax: 92 };  // tool frame, mm
+const STALE_MS = 3000;
+
+const css = (name) => getComputedStyle(document.documentElement).getPropertyValue(name).trim();
+
+export class ShapeView {
+  constructor(canvas) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.frame = null;
+    this.dirty = true;
+    this.rateHz = 0;
+    this.lastArrival = 0;
+    this.colors = { accent: css("--accent"), truth: css("--warn"), bad: css("--bad"),
+      text: css("--text"), muted: css("--muted"), line: css("--line"), good: css("--good") };
+    new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
+    const loop = () => { if (this.dirty) this.draw(); requestAnimationFrame(loop); };
+    requestAnimationFrame(loop);
+  }
+
+  update(frame) {
+    const now = performance.now();
+    if (this.lastArrival) {
+      const dt = now - this.lastArrival;
+      const hz = dt > 0 ? 1000 / dt : 0;
+      this.rateHz = this.rateHz ? 0.95 * this.rateHz + 0.05 * hz : hz;
+    }
+    this.lastArrival = now;
+    this.frame = frame;
+    this.dirty = true;
+  }
+
+  /** Pixel transform: CDM pointing up the screen (+x up), +y (positive bend) to the left. */
+  layout() {
+    const dpr = window.devicePixelRatio || 1;
+    const w = Math.max(1, Math.round(this.canvas.clientWidth * dpr));
+    const h = Math.max(1, Math.round(this.canvas.clientHeight * dpr));
+    if (this.canvas.width !== w || this.canvas.height !== h) {
+      this.canvas.width = w;
+      this.canvas.height = h;
+    }
+    const pad = 30 * dpr;
+    const spanY = VIEW.yMax - VIEW.yMin;
+    const spanX = VIEW.xMax - VIEW.xMin;
+    const s = Math.min((w - 2 * pad) / spanY, (h - 2 * pad) / spanX);
+    const ox = w / 2 + ((VIEW.yMax + VIEW.yMin) / 2) * s;
+    const oy = h / 2 + ((VIEW.xMax + VIEW.xMin) / 2) * s;
+    return { w, h, s, dpr, px: (x, y) => [ox - y * s, oy - x * s] };
+  }
+
+  draw() {
+    this.dirty = false;
+    const L = this.layout();
+    const { ctx } = this;
+    const c = this.colors;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, L.w, L.h);
+    this.drawGrid(L);
+    const f = this.frame;
+    // The straight CDM, for reference.
+    ctx.lineCap = "round";
+    ctx.lineJoin = "round";
+    ctx.strokeStyle = "rgba(139,152,166,0.10)";
+    ctx.lineWidth = CDM_OD_MM * L.s;
+    this.path(L, [[0, 0], [CDM_LENGTH_MM, 0]]);
+    ctx.stroke();
+    // Base block and the blue base marker pair.
+    const [bx, by] = L.px(0, 0);
+    ctx.fillStyle = "#33414f";
+    ctx.fillRect(bx - 16 * L.s, by, 32 * L.s, 8 * L.s);
+    ctx.fillStyle = "#4a7dff";
+    for (const yy of [-6, 6]) { const [px, py] = L.px(-3, yy); this.dot(px, py, 3.5 * L.dpr); }
+    if (!f) { this.caption(L, "waiting for the shape stream …"); return; }
+
+    const curve = f.curve || [];
+    if (curve.length > 1) {
+      ctx.strokeStyle = "rgba(74,163,255,0.16)";
+      ctx.lineWidth = CDM_OD_MM * L.s;
+      this.path(L, curve);
+      ctx.stroke();
+      ctx.strokeStyle = c.accent;
+      ctx.lineWidth = 2.5 * L.dpr;
+      this.path(L, curve);
+      ctx.stroke();
+    }
+    const truth = f.truth;
+    if (truth && truth.length) {
+      ctx.setLineDash([6 * L.dpr, 5 * L.dpr]);
+      ctx.strokeStyle = c.truth;
+      ctx.lineWidth = 1.5 * L.dpr;
+      this.path(L, [[0, 0], ...truth]);
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    // Error segments from each estimate to its truth.
+    const joints = f.joints || [];
+    if (truth) {
+      ctx.strokeStyle = c.bad;
+      ctx.lineWidth = 1.5 * L.dpr;
+      for (const j of joints) {
+        const t = truth[j.n - 1];
+        if (!t) continue;
+        this.path(L, [[j.x, j.y], t]);
+        ctx.stroke();
+      }
+      for (const t of truth) {
+        const [px, py] = L.px(t[0], t[1]);
+        ctx.beginPath();
+        ctx.arc(px, py, 7 * L.dpr, 0, 2 * Math.PI);
+        ctx.strokeStyle = c.truth;
+        ctx.lineWidth = 2 * L.dpr;
+        ctx.stroke();
+      }
+    }
+    ctx.font = `600 ${11 * L.dpr}px system-ui, sans-serif`;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "middle";
+    for (const j of joints) {
+      const [px, py] = L.px(j.x, j.y);
+      const fresh = Math.max(0.35, 1 - j.age_ms / STALE_MS);
+      ctx.globalAlpha = fresh;
+      ctx.fillStyle = j.source === "camera" ? c.truth : c.accent;
+      this.dot(px, py, 8 * L.dpr);
+      ctx.fillStyle = "#0b1015";
+      ctx.fillText(String(j.n), px, py + 0.5);
+      ctx.globalAlpha = 1;
+    }
+    if (f.section && f.model) {
+      const j = joints.find((q) => q.n === f.section);
+      if (j) {
+        const [px, py] = L.px(j.x, j.y);
+        ctx.beginPath();
+        ctx.arc(px, py, 12 * L.dpr, 0, 2 * Math.PI);
+        ctx.strokeStyle = c.good;
+        ctx.lineWidth = 1.5 * L.dpr;
+        ctx.stroke();
+      }
+    }
+    if (curve.length > 1) this.drawTip(L, curve[curve.length - 1], f.tip_deg);
+    this.drawLegend(L, f);
+    if (!joints.length) this.caption(L, f.model === false
+      ? "no joint estimates: no model loaded and no camera" : "no joint estimates yet");
+  }
+
+  drawGrid(L) {
+    const { ctx } = this;
+    const c = this.colors;
+    ctx.lineWidth = 1;
+    for (let x = Math.ceil(VIEW.xMin / 5) * 5; x <= VIEW.xMax; x += 5) {
+      ctx.strokeStyle = x % 10 ? "rgba(255,255,255,0.035)" : "rgba(255,255,255,0.08)";
+      this.path(L, [[x, VIEW.yMin], [x, VIEW.yMax]]);
+      ctx.stroke();
+    }
+    for (let y = Math.ceil(VIEW.yMin / 5) * 5; y <= VIEW.yMax; y += 5) {
+      ctx.strokeStyle = y % 10 ? "rgba(255,255,255,0.035)" : "rgba(255,255,255,0.08)";
+      this.path(L, [[VIEW.xMin, y], [VIEW.xMax, y]]);
+      ctx.stroke();
+    }
+    // Axes through the base.
+    ctx.strokeStyle = "rgba(220,227,234,0.45)";
+    ctx.lineWidth = 1.2 * L.dpr;
+    this.path(L, [[VIEW.xMin, 0], [VIEW.xMax, 0]]);
+    ctx.stroke();
+    this.path(L, [[0, VIEW.yMin], [0, VIEW.yMax]]);
+    ctx.stroke();
+    ctx.fillStyle = c.muted;
+    ctx.font = `${10 * L.dpr}px ${getComputedStyle(document.body).fontFamily}`;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "top";
+    for (let y = -80; y <= 80; y += 20) {
+      const [px, py] = L.px(VIEW.xMin, y);
+      ctx.fillText(String(y), px, py + 3 * L.dpr);
+    }
+    ctx.textAlign = "right";
+    ctx.textBaseline = "middle";
+    for (let x = 0; x <= 110; x += 20) {
+      const [px, py] = L.px(x, VIEW.yMin);
+      ctx.fillText(String(x), px - 4 * L.dpr, py);
+    }
+    ctx.fillStyle = c.text;
+    ctx.textAlign = "left";
+    const [ax, ay] = L.px(VIEW.xMax - 2, 1.5);
+    ctx.fillText("x mm", ax + 4 * L.dpr, ay + 4 * L.dpr);
+    const [yx, yy] = L.px(2.5, VIEW.yMax - 2);
+    ctx.fillText("← +y mm", yx, yy);
+  }
+
+  drawTip(L, tip, deg) {
+    const { ctx } = this;
+    const [px, py] = L.px(tip[0], tip[1]);
+    const rad = (deg * Math.PI) / 180;
+    const len = 16 * L.s;
+    const ex = px - Math.sin(rad) * len;
+    const ey = py - Math.cos(rad) * len;
+    ctx.strokeStyle = this.colors.text;
+    ctx.lineWidth = 1.5 * L.dpr;
+    ctx.beginPath();
+    ctx.moveTo(px, py);
+    ctx.lineTo(ex, ey);
+    ctx.stroke();
+    const head = 6 * L.dpr;
+    const a = Math.atan2(ey - py, ex - px);
+    ctx.beginPath();
+    ctx.moveTo(ex, ey);
+    ctx.lineTo(ex - head * Math.cos(a - 0.4), ey - head * Math.sin(a - 0.4));
+    ctx.lineTo(ex - head * Math.cos(a + 0.4), ey - head * Math.sin(a + 0.4));
+    ctx.closePath();
+    ctx.fillStyle = this.colors.text;
+    ctx.fill();
+    ctx.font = `600 ${13 * L.dpr}px system-ui, sans-serif`;
+    ctx.textAlign = deg >= 0 ? "right" : "left";
+    ctx.textBaseline = "bottom";
+    ctx.fillText(`${deg >= 0 ? "+" : ""}${deg.toFixed(1)}°`, ex + (deg >= 0 ? -6 : 6) * L.dpr, ey);
+  }
+
+  drawLegend(L, f) {
+    const { ctx } = this;
+    const c = this.colors;
+    const d = L.dpr;
+    let y = 14 * d;
+    const x = 12 * d;
+    ctx.font = `${11 * d}px system-ui, sans-serif`;
+    ctx.textAlign = "left";
+    ctx.textBaseline = "middle";
+    const item = (color, dashed, label) => {
+      ctx.strokeStyle = color;
+      ctx.lineWidth = 2 * d;
+      ctx.setLineDash(dashed ? [5 * d, 4 * d] : []);
+      ctx.beginPath();
+      ctx.moveTo(x, y);
+      ctx.lineTo(x + 20 * d, y);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.fillStyle = c.text;
+      ctx.fillText(label, x + 26 * d, y);
+      y += 16 * d;
+    };
+    item(c.accent, false, f.model ? "estimate (model)" : "estimate");
+    if (f.truth) item(c.truth, true, "camera (truth)");
+    if (f.truth) item(c.bad, false, "error");
+    ctx.textAlign = "right";
+    ctx.fillStyle = c.muted;
+    const r = L.w - 12 * d;
+    ctx.fillText(`seq ${f.seq}`, r, 14 * d);
+    ctx.fillText(`${this.rateHz.toFixed(0)} Hz`, r, 30 * d);
+    ctx.fillText(`build ${(f.latency_us?.total ?? 0).toFixed(0)} µs`, r, 46 * d);
+  }
+
+  caption(L, text) {
+    const { ctx } = this;
+    ctx.fillStyle = this.colors.muted;
+    ctx.font = `${13 * L.dpr}px system-ui, sans-serif`;
+    ctx.textAlign = "center";
+    ctx.textBaseline = "middle";
+    ctx.fillText(text, L.w / 2, L.h - 18 * L.dpr);
+  }
+
+  path(L, pts) {
+    const { ctx } = this;
+    ctx.beginPath();
+    pts.forEach((p, i) => {
+      const [px, py] = L.px(p[0], p[1]);
+      if (i) ctx.lineTo(px, py); else ctx.moveTo(px, py);
+    });
+  }
+
+  dot(x, y, r) {
+    const { ctx } = this;
+    ctx.beginPath();
+    ctx.arc(x, y, r, 0, 2 * Math.PI);
+    ctx.fill();
+  }
+}

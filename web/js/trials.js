@@ -1,0 +1,298 @@
+// Trials and campaigns: the form (with the server's 422 messages per field), live progress with
+// ETA, pause/resume/abort, the rows as they come, CSV and archive downloads, operator prompts.
+import { get, post, describe, fieldErrors } from "./api.js";
+import { $, setText, markUnavailable, showFieldErrors, fmtDuration, num, toast } from "./ui.js";
+
+const ACTIVE = new Set(["queued", "running", "paused"]);
+const listOf = (data, key) => (Array.isArray(data) ? data : data?.[key] || data?.items || []);
+const MAX_ROWS_SHOWN = 600;
+
+export class TrialsPanel {
+  constructor() {
+    this.panel = $("#panel-trials");
+    this.form = $("#trial-form");
+    this.current = null;      // status of the trial shown
+    this.rowsOf = null;       // trial id whose rows the table holds
+    this.rowCount = 0;
+    this.available = true;
+    this.pollTimer = null;
+    this.form.addEventListener("submit", (e) => { e.preventDefault(); this.start(); });
+    this.form.addEventListener("input", () => this.hintRows());
+    $("#trial-pause").addEventListener("click", () => this.control("pause"));
+    $("#trial-resume").addEventListener("click", () => this.control("resume"));
+    $("#trial-abort").addEventListener("click", () => this.control("abort"));
+    this.hintRows();
+  }
+
+  async init() {
+    try {
+      const list = listOf(await get("/api/trials"), "trials");
+      const last = list.reduce((a, t) => (!a || t.id > a.id ? t : a), null);
+      if (last) await this.show(last.id);
+    } catch (err) {
+      if (err.notAvailable) {
+        this.available = false;
+        markUnavailable(this.panel);
+        const note = $("#panel-rows .table-scroll");
+        note.insertAdjacentHTML("beforebegin", '<div class="na">Trial rows are not available in this build.</div>');
+        note.classList.add("hidden");
+      }
+    }
+  }
+
+  spec() {
+    const f = this.form.elements;
+    const n = (name) => (f[name].value.trim() === "" ? null : Number(f[name].value));
+    return {
+      section: n("section"), direction: f.direction.value, max_steps: n("max_steps"),
+      increment: n("increment"), settle_s: n("settle_s"), samples_per_step: n("samples_per_step"),
+      frames_per_step: n("frames_per_step"), label: f.label.value,
+    };
+  }
+
+  hintRows() {
+    const s = this.spec();
+    if (s.max_steps > 0 && s.increment > 0 && s.max_steps % s.increment === 0) {
+      const per = 2 * (s.max_steps / s.increment) + 1;
+      const rows = per * (s.direction === "both" ? 2 : 1);
+      setText("#trial-rows-hint", `${rows} rows`);
+    } else setText("#trial-rows-hint", "");
+  }
+
+  validate(s) {
+    const e = {};
+    const int = (v) => Number.isInteger(v);
+    if (!int(s.max_steps) || s.max_steps < 10 || s.max_steps > 1440) e.max_steps = "a whole number of steps in 10 … 1440";
+    if (!int(s.increment) || s.increment < 1 || s.increment > 100) e.increment = "a whole number in 1 … 100";
+    else if (!e.max_steps && s.max_steps % s.increment) e.max_steps = `must be a multiple of the increment (${s.increment})`;
+    if (s.settle_s == null || Number.isNaN(s.settle_s) || s.settle_s < 0 || s.settle_s > 10) e.settle_s = "seconds in 0 … 10";
+    if (!int(s.samples_per_step) || s.samples_per_step < 1 || s.samples_per_step > 200) e.samples_per_step = "a whole number in 1 … 200";
+    if (!int(s.frames_per_step) || s.frames_per_step < 0 || s.frames_per_step > 30) e.frames_per_step = "a whole number in 0 … 30";
+    return e;
+  }
+
+  async start() {
+    const spec = this.spec();
+    const local = this.validate(spec);
+    showFieldErrors(this.form, local);
+    if (Object.keys(local).length) return;
+    $("#trial-start").disabled = true;
+    try {
+      const created = await post("/api/trials", spec);
+      showFieldErrors(this.form, {});
+      toast(`trial ${created.id} queued`);
+      await this.show(created.id);
+    } catch (err) {
+      showFieldErrors(this.form, fieldErrors(err));
+    } finally {
+      $("#trial-start").disabled = false;
+    }
+  }
+
+  async control(action) {
+    if (!this.current) return;
+    const id = this.current.id;
+    try {
+      await post(`/api/trials/${id}/${action}`);
+      this.message(`${action}: ok`, "ok");
+      await this.refresh();
+    } catch (err) {
+      this.message(`${action}: ${describe(err)}`, "bad");
+    }
+  }
+
+  message(text, kind = "") {
+    const el = $("#trial-msg");
+    el.textContent = text;
+    el.className = `msg ${kind}`;
+  }
+
+  async show(id) {
+    if (this.rowsOf !== id) {
+      this.rowsOf = id;
+      this.rowCount = 0;
+      $("#rows-table tbody").innerHTML = "";
+      try {
+        const rows = listOf(await get(`/api/trials/${id}/rows`), "rows");
+        for (const r of rows.slice(-MAX_ROWS_SHOWN)) this.addRow(r, false);
+        this.rowCount = rows.length;
+      } catch { /* rows come with the events */ }
+      this.renderCount();
+    }
+    await this.refresh(id);
+  }
+
+  async refresh(id = this.current?.id) {
+    if (id == null) return;
+    try { this.render(await get(`/api/trials/${id}`)); } catch { /* next poll */ }
+  }
+
+  onStatus(trial) {
+    if (!this.available) return;
+    if (trial && trial.id !== this.current?.id) this.show(trial.id);
+    else if (trial) this.render(trial);
+  }
+
+  onEvent(topic, ev) {
+    const id = ev.trial_id;
+    if (topic === "trial.prompt") { prompt(ev); return; }
+    if (topic === "trial.state" && ev.state === "running" && id !== this.current?.id) { this.show(id); return; }
+    if (id !== this.current?.id) return;
+    if (topic === "trial.row" && ev.row) {
+      this.addRow(ev.row, true);
+      this.rowCount++;
+      this.renderCount();
+    } else if (topic === "trial.progress") {
+      this.render({ ...this.current, progress: { done: ev.done, total: ev.total }, eta_s: ev.eta_s });
+    } else if (topic === "trial.state") {
+      this.render({ ...this.current, state: ev.state, reason: ev.reason });
+      this.refresh(id);
+    }
+  }
+
+  render(t) {
+    if (!t) return;
+    this.current = t;
+    const p = t.progress || { done: 0, total: 0 };
+    const pct = p.total ? (100 * p.done) / p.total : 0;
+    setText("#trial-title", `Trial ${t.id} · section ${t.section ?? "?"} · ${t.direction ?? ""}${t.label ? ` · ${t.label}` : ""}`);
+    const st = $("#trial-state");
+    st.textContent = t.state + (t.pause_requested && t.state === "running" ? " (pausing)" : "");
+    st.className = `state ${t.state}`;
+    $("#trial-bar").style.width = `${pct.toFixed(1)}%`;
+    const eta = ACTIVE.has(t.state) && t.eta_s != null ? ` · ETA ${fmtDuration(t.eta_s)}` : "";
+    setText("#trial-progress-text", `${p.done} / ${p.total} rows · ${pct.toFixed(0)}%${eta}`);
+    setText("#trial-activity", t.reason ? `${t.state}: ${t.reason}` : t.activity || "");
+    $("#trial-pause").disabled = t.state !== "running";
+    $("#trial-resume").disabled = !(t.state === "paused" || t.state === "interrupted" || t.pause_requested);
+    $("#trial-abort").disabled = !ACTIVE.has(t.state);
+    for (const layout of ["paper", "full"]) {
+      const a = $(`#trial-csv-${layout}`);
+      a.href = `/api/trials/${t.id}/csv?layout=${layout}`;
+      a.setAttribute("download", `trial-${t.id}-${layout}.csv`);
+      a.classList.toggle("disabled", p.done === 0);
+    }
+    clearTimeout(this.pollTimer);
+    if (ACTIVE.has(t.state)) this.pollTimer = setTimeout(() => this.refresh(), 2000);
+  }
+
+  addRow(r, fresh) {
+    const body = $("#rows-table tbody");
+    const j5 = r.joints_mm && r.joints_mm[4] ? r.joints_mm[4] : null;
+    const tr = document.createElement("tr");
+    if (fresh) tr.className = "new";
+    tr.innerHTML = `<td>${r.index}</td><td>${r.phase ?? ""}</td><td>${r.commanded_steps ?? ""}</td>` +
+      `<td>${num(r.E_L)}</td><td>${num(r.E_R)}</td><td>${num(r.R_L, 1)}</td><td>${num(r.R_R, 1)}</td>` +
+      `<td>${j5 ? num(j5[0]) : "–"}</td><td>${j5 ? num(j5[1]) : "–"}</td>`;
+    body.appendChild(tr);
+    while (body.rows.length > MAX_ROWS_SHOWN) body.deleteRow(0);
+    const scroller = $("#rows-scroll");
+    if (fresh && scroller.scrollHeight - scroller.scrollTop - scroller.clientHeight < 80) scroller.scrollTop = scroller.scrollHeight;
+  }
+
+  renderCount() {
+    setText("#rows-count", this.rowsOf != null ? `trial ${this.rowsOf} · ${this.rowCount} rows` : "");
+  }
+}
+
+function prompt(ev) {
+  const dialog = $("#prompt-dialog");
+  if (ev.resolved) {
+    if (dialog.open) dialog.close();
+    toast(`section ${ev.section} reached: the trial continues`);
+    return;
+  }
+  setText("#prompt-title", `Slide the sensors to section ${ev.section}`);
+  setText("#prompt-text", ev.message || `Slide both RFS to ${num(ev.target_mm)} mm.`);
+  setText("#prompt-live", `target ${num(ev.target_mm)} mm ± ${ev.tolerance_mm} mm`);
+  if (!dialog.open) dialog.showModal();
+}
+
+export class CampaignPanel {
+  constructor(trials) {
+    this.trials = trials;
+    this.panel = $("#panel-campaign");
+    this.current = null;
+    this.pollTimer = null;
+    $("#campaign-form").addEventListener("submit", (e) => { e.preventDefault(); this.start(); });
+    $("#campaign-pause").addEventListener("click", () => this.control("pause"));
+    $("#campaign-resume").addEventListener("click", () => this.control("resume"));
+    $("#campaign-abort").addEventListener("click", () => this.control("abort"));
+  }
+
+  async init() {
+    try {
+      const list = listOf(await get("/api/campaigns"), "campaigns");
+      const last = list.reduce((a, c) => (!a || c.id > a.id ? c : a), null);
+      if (last) await this.refresh(last.id);
+    } catch (err) {
+      if (err.notAvailable) markUnavailable(this.panel);
+    }
+  }
+
+  async start() {
+    const f = $("#campaign-form").elements;
+    const body = { label: f.label.value || "paper dataset", repeats: Number(f.repeats.value),
+      sections: [1, 2, 3, 4, 5], direction: "both", max_steps: 1440, increment: 10, frames_per_step: 5 };
+    try {
+      const created = await post("/api/campaigns", body);
+      setText('[data-err="campaign"]', "");
+      toast(`campaign ${created.id} queued`);
+      await this.refresh(created.id);
+    } catch (err) {
+      const errors = fieldErrors(err);
+      setText('[data-err="campaign"]', Object.entries(errors).map(([k, v]) => (k === "_form" ? v : `${k}: ${v}`)).join("; "));
+    }
+  }
+
+  async control(action) {
+    if (!this.current) return;
+    try {
+      await post(`/api/campaigns/${this.current.id}/${action}`);
+      await this.refresh();
+    } catch (err) {
+      setText('[data-err="campaign"]', `${action}: ${describe(err)}`);
+    }
+  }
+
+  onEvent(topic, ev) {
+    const id = ev.campaign_id;
+    if (id == null) return;
+    if (id !== this.current?.id || topic === "campaign.state") this.refresh(id);
+    else if (topic === "campaign.progress" && this.current) {
+      this.render({ ...this.current, progress: { ...this.current.progress, done: ev.done, total: ev.total,
+        trials_done: ev.trials_done ?? this.current.progress?.trials_done }, eta_s: ev.eta_s });
+    }
+  }
+
+  async refresh(id = this.current?.id) {
+    if (id == null) return;
+    try { this.render(await get(`/api/campaigns/${id}`)); } catch { /* next poll */ }
+  }
+
+  render(c) {
+    this.current = c;
+    const p = c.progress || {};
+    const pct = p.total ? (100 * p.done) / p.total : 0;
+    setText("#campaign-title", `Campaign ${c.id}${c.label ? ` · ${c.label}` : ""}`);
+    const st = $("#campaign-state");
+    st.textContent = c.state;
+    st.className = `state ${c.state}`;
+    $("#campaign-bar").style.width = `${pct.toFixed(1)}%`;
+    const eta = ACTIVE.has(c.state) && c.eta_s != null ? ` · ETA ${fmtDuration(c.eta_s)}` : "";
+    setText("#campaign-progress-text", `${p.trials_done ?? 0} / ${p.trials_total ?? "?"} trials · ${pct.toFixed(0)}%${eta}`);
+    if (Array.isArray(c.trials)) {
+      $("#campaign-trials").innerHTML = c.trials.map((t, i) =>
+        `<li class="${t.state}" title="trial ${t.id}: section ${t.section}, ${t.state}${t.reason ? ` (${t.reason})` : ""}">s${t.section ?? i + 1}</li>`).join("");
+    }
+    $("#campaign-pause").disabled = c.state !== "running" && c.state !== "queued";
+    $("#campaign-resume").disabled = !(c.state === "paused" || c.state === "interrupted");
+    $("#campaign-abort").disabled = !ACTIVE.has(c.state);
+    const a = $("#campaign-archive");
+    a.href = `/api/campaigns/${c.id}/archive`;
+    a.setAttribute("download", `campaign-${c.id}.zip`);
+    a.classList.toggle("disabled", !(p.done > 0));
+    clearTimeout(this.pollTimer);
+    if (ACTIVE.has(c.state)) this.pollTimer = setTimeout(() => this.refresh(), 3000);
+  }
+}
