@@ -2,7 +2,8 @@
 # avr-libc), and the simavr software-in-the-loop harness (libsimavr-dev).
 #
 #   make                    all three variants below, with their size reports
-#   make VARIANT=stepdir    one variant: stepdir | stepdir-slide | mshield | mshield-slide
+#   make VARIANT=stepdir    one variant: stepdir | stepdir-slide | mshield | mshield-slide |
+#                           stepdir-joystick
 #   make sil                the SIL harness, firmware/sil/build/cdm_sil
 #   make clean
 #   make V=1                the full compiler command lines
@@ -40,6 +41,7 @@ defs_stepdir       := -DCDM_DRIVER=CDM_DRIVER_STEPDIR -DCDM_SLIDE=0
 defs_stepdir-slide := -DCDM_DRIVER=CDM_DRIVER_STEPDIR -DCDM_SLIDE=1
 defs_mshield       := -DCDM_DRIVER=CDM_DRIVER_MSHIELD -DCDM_SLIDE=0
 defs_mshield-slide := -DCDM_DRIVER=CDM_DRIVER_MSHIELD -DCDM_SLIDE=1
+defs_stepdir-joystick := -DCDM_DRIVER=CDM_DRIVER_STEPDIR -DCDM_SLIDE=0 -DCDM_JOYSTICK=1
 
 COMMON := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DARDUINO=10807 -DARDUINO_AVR_MEGA2560 -DARDUINO_ARCH_AVR \
           -DDECIMAL_DIG=__DECIMAL_DIG__ -Os -g -ffunction-sections -fdata-sections -MMD
@@ -66,7 +68,7 @@ endif
 
 ifneq ($(VARIANT),)
 ifeq ($(defs_$(VARIANT)),)
-$(error unknown VARIANT=$(VARIANT): choose one of stepdir stepdir-slide mshield mshield-slide)
+$(error unknown VARIANT=$(VARIANT): choose one of stepdir stepdir-slide mshield mshield-slide stepdir-joystick)
 endif
 B    := $(BUILD_ROOT)/$(VARIANT)
 DEFS := $(defs_$(VARIANT)) $(EXTRA_DEFS)

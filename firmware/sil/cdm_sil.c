@@ -24,6 +24,10 @@
  *   sync                               with --lockstep: the model has taken the last step pulse
  *                                      in and updated the inputs; the simulation goes on
  *
+ * The Adafruit Motor Shield v2 build is served by a model of the shield's PCA9685 on I2C (0x60):
+ * the coil states it is told to drive are decoded back into full steps of stepper port 1 (M1/M2,
+ * actuator A) and port 2 (M3/M4, actuator B), and reported as `P` lines like STEP/DIR pulses.
+ *
  * With --lockstep the simulation pauses after every step pulse until the model answers `sync`, so
  * that what the model does with a step (an encoder moving with the rack it drives) reaches the
  * firmware's pins as promptly as it would on the bench, however slow the model is.
@@ -46,6 +50,7 @@
 #include "avr_adc.h"
 #include "avr_extint.h"
 #include "avr_ioport.h"
+#include "avr_twi.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_elf.h"
@@ -269,6 +274,103 @@ static void pty_service(void)
 	}
 	while (uart_xon && from_pty_done < from_pty_len)
 		avr_raise_irq(uart_in_irq, from_pty[from_pty_done++]);
+}
+
+/* --- Adafruit Motor Shield v2: a PCA9685 on I2C ----------------------------------------------- */
+
+#define PCA9685_ADDR 0x60
+static struct {
+	uint8_t reg[256];
+	uint8_t pointer;
+	int selected;   /* addressed for writing in the current transaction */
+	int have_pointer;
+	int phase[2];   /* last valid full-step phase of each stepper port, -1 before the first */
+	avr_irq_t *twi_in;
+} pca;
+
+/* PCA9685 channels {PWMA, AIN2, AIN1, PWMB, BIN2, BIN1} of the shield's two stepper ports. */
+static const int PCA_PORT_PINS[2][6] = {{8, 9, 10, 13, 12, 11}, {2, 3, 4, 7, 6, 5}};
+
+static int pca_pin(int channel)
+{
+	const uint8_t *led = &pca.reg[6 + 4 * channel]; /* ON_L, ON_H, OFF_L, OFF_H */
+	if (led[3] & 0x10)
+		return 0; /* full off wins */
+	if (led[1] & 0x10)
+		return 1;
+	return (led[2] | (led[3] & 0x0F) << 8) > (led[0] | (led[1] & 0x0F) << 8); /* some PWM */
+}
+
+static void pca_decode_steps(void)
+{
+	for (int port = 0; port < 2; port++) {
+		const int *p = PCA_PORT_PINS[port];
+		if (!pca_pin(p[0]) || !pca_pin(p[3]))
+			continue; /* bridges not driven */
+		int a = pca_pin(p[2]) - pca_pin(p[1]);
+		int b = pca_pin(p[5]) - pca_pin(p[4]);
+		if (!a || !b)
+			continue; /* between the two writes of a step */
+		int phase = a > 0 ? (b > 0 ? 0 : 3) : (b > 0 ? 1 : 2);
+		int last = pca.phase[port];
+		pca.phase[port] = phase;
+		if (last < 0 || phase == last)
+			continue;
+		int d = ((phase - last) & 3) == 1 ? +1 : ((phase - last) & 3) == 3 ? -1 : 0;
+		if (!d) {
+			fprintf(stderr, "cdm_sil: motor shield port %d skipped a phase\n", port + 1);
+			continue;
+		}
+		out("P %" PRIu64 " %c %s", (uint64_t)avr->cycle, port ? 'B' : 'A', d > 0 ? "+1" : "-1");
+		if (lockstep)
+			awaiting_sync++;
+	}
+}
+
+static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	(void)param;
+	avr_twi_msg_irq_t v;
+	v.u.v = value;
+	if (v.u.twi.msg & TWI_COND_STOP) {
+		if (pca.selected)
+			pca_decode_steps();
+		pca.selected = 0;
+	}
+	if (v.u.twi.msg & TWI_COND_START) {
+		pca.selected = 0;
+		pca.have_pointer = 0;
+		if (v.u.twi.addr == (PCA9685_ADDR << 1)) { /* write transactions only */
+			pca.selected = 1;
+			avr_raise_irq(pca.twi_in, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
+		}
+	}
+	if (pca.selected && (v.u.twi.msg & TWI_COND_WRITE)) {
+		avr_raise_irq(pca.twi_in, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
+		if (!pca.have_pointer) {
+			pca.pointer = v.u.twi.data;
+			pca.have_pointer = 1;
+		} else {
+			pca.reg[pca.pointer] = v.u.twi.data;
+			if (pca.reg[0] & 0x20) /* MODE1.AI: auto-increment */
+				pca.pointer++;
+		}
+	}
+}
+
+static void pca_init(void)
+{
+	memset(&pca, 0, sizeof(pca));
+	pca.reg[0] = 0x11; /* MODE1 after power-up: SLEEP | ALLCALL */
+	for (int ch = 0; ch < 16; ch++)
+		pca.reg[6 + 4 * ch + 3] = 0x10; /* all outputs full off */
+	pca.phase[0] = pca.phase[1] = -1;
+	pca.twi_in = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT);
+	avr_irq_t *twi_out = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT);
+	if (!pca.twi_in || !twi_out)
+		die("simavr's atmega2560 has no TWI");
+	avr_irq_register_notify(twi_out, twi_hook, NULL);
 }
 
 /* --- pins ------------------------------------------------------------------------------------ */
@@ -526,6 +628,7 @@ int main(int argc, char **argv)
 	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
 				uart_xoff_hook, NULL);
 
+	pca_init();
 	for (intptr_t ch = 0; ch < 4; ch++) {
 		avr_irq_register_notify(pin_irq(SIL_DIR[ch]), dir_hook, (void *)ch);
 		avr_irq_register_notify(pin_irq(SIL_STEP[ch]), step_hook, (void *)ch);

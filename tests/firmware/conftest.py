@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from firmware_sil import HostLink, SilRig, build, in_ci, toolchain_missing  # noqa: E402
 
-VARIANTS = ("stepdir", "stepdir-slide")
+VARIANTS = ("stepdir", "stepdir-slide", "mshield", "stepdir-joystick")
 
 
 @pytest.fixture(scope="session")

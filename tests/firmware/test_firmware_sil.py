@@ -255,3 +255,50 @@ def test_slide_moves_the_racks_to_the_encoder_target(sil_rig_slide: SilRig) -> N
         world = sil_rig_slide.physics.world  # type: ignore[attr-defined]
         assert (sample.el, sample.er) == world.encoder_counts()
         assert host.request(proto.Slide(102, "L", 100_000)) == proto.Ack(102, False, "range")
+
+
+def test_motor_shield_driver_steps_through_the_pca9685(firmware_built: None) -> None:
+    """The Adafruit Motor Shield v2 build: the same protocol, steps decoded from the I2C coils."""
+    with SilRig("mshield") as rig, rig.host() as host:
+        host.hello()
+        assert host.request(proto.Move(111, "A", 60)).ok
+        assert host.request(proto.Move(112, "B", 40)).ok
+        host.wait_for(is_done(111), 5.0)
+        host.wait_for(is_done(112), 5.0)
+        assert host.request(proto.Move(113, "A", 25)).ok
+        host.wait_for(is_done(113), 5.0)
+        assert rig.steps() == {"A": 25, "B": 40, "L": 0, "R": 0}
+        sample = host.latest_sample()
+        assert (sample.ma, sample.mb) == (25, 40)
+        pulses_a = [c for c, ch, d in rig.pulses() if ch == "A" and d > 0]
+        span_s = (pulses_a[-1] - pulses_a[0]) / F_CPU_HZ
+        assert span_s == pytest.approx(59 / 400, rel=0.05)  # I2C writes do not slow the steps
+        assert not [m for m in host.messages if isinstance(m, proto.Event) and m.kind == "LIMIT"]
+
+
+def test_joystick_jogs_only_after_it_was_centred(firmware_built: None) -> None:
+    with SilRig("stepdir-joystick") as rig, rig.host() as host:
+        host.hello()
+        host.keepalive_wait(0.3)  # the stick reads 0 V at boot: full deflection, so no jog
+        assert rig.steps() == {"A": 0, "B": 0, "L": 0, "R": 0}
+        rig.command("adc 2 2500")
+        rig.command("adc 3 2500")
+        host.keepalive_wait(0.2)
+        assert rig.steps()["A"] == 0
+        rig.command("adc 3 5000")  # Y full up: pretension, both tendons pull
+        host.wait_for(lambda m: isinstance(m, proto.Sample) and m.ma > 20 and m.mb > 20, 5.0)
+        assert host.latest_sample().moving
+        rig.command("adc 3 2500")
+        host.keepalive_wait(0.2)
+        held = rig.steps()
+        host.keepalive_wait(0.2)
+        assert rig.steps() == held  # centred: no jog
+        assert held["A"] == held["B"]
+        rig.command("adc 2 5000")  # X full: bend, A pulls and B pays out
+        host.wait_for(lambda m: isinstance(m, proto.Event) and m.kind == "LIMIT", 5.0)
+        rig.command("adc 2 2500")
+        host.keepalive_wait(0.2)
+        s = host.latest_sample()
+        assert s.mb == 0 and s.ma > held["A"]
+        assert [m for m in host.messages if isinstance(m, proto.Event) and m.kind == "LIMIT"][
+            0] == proto.Event("LIMIT", "B_MIN")
