@@ -12,9 +12,9 @@ from cdmsense.vision.tool_frame import CameraModel, ToolFrame
 _OK_BGR = (40, 230, 255)
 _FLAG_BGR = (0, 0, 255)
 _BASE_BGR = (255, 220, 0)
-_X_AXIS_BGR = (0, 0, 255)
+_X_AXIS_BGR = (255, 0, 255)
 _Y_AXIS_BGR = (255, 255, 255)
-_AXIS_MM = 25.0
+_AXIS_MM = 10.0  # short of joint 1 (about 20 mm out) and the blue pair (13 mm across)
 
 
 def draw_observation(
@@ -36,7 +36,7 @@ def draw_observation(
         cv2.putText(
             out,
             label,
-            (centre[0] + round(28 * scale), centre[1] + round(10 * scale)),
+            (centre[0] + round(34 * scale), centre[1] - round(18 * scale)),
             font,
             1.1 * scale,
             colour,
@@ -50,8 +50,9 @@ def draw_observation(
         o, x_end, y_end = (tuple(int(v) for v in np.round(p)) for p in camera.to_px(axes_mm))
         cv2.arrowedLine(out, o, x_end, _X_AXIS_BGR, thick + 1, cv2.LINE_AA, tipLength=0.15)
         cv2.arrowedLine(out, o, y_end, _Y_AXIS_BGR, thick + 1, cv2.LINE_AA, tipLength=0.15)
-        cv2.putText(out, "x", x_end, font, 1.0 * scale, _X_AXIS_BGR, thick, cv2.LINE_AA)
-        cv2.putText(out, "y", y_end, font, 1.0 * scale, _Y_AXIS_BGR, thick, cv2.LINE_AA)
+        for name, end, axis_bgr in (("x", x_end, _X_AXIS_BGR), ("y", y_end, _Y_AXIS_BGR)):
+            at = (end[0] - round(8 * scale), end[1] - round(12 * scale))
+            cv2.putText(out, name, at, font, 1.0 * scale, axis_bgr, thick + 1, cv2.LINE_AA)
     lines = [f"frame {observation.frame_seq}  t={observation.timestamp_s:.3f} s"]
     if observation.joints_mm is not None:
         lines += [

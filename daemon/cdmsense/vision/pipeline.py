@@ -27,16 +27,25 @@ class MarkerPipeline:
         self, image: NDArray[np.uint8], timestamp_s: float, frame_seq: int = 0
     ) -> MarkerObservation:
         started = time.perf_counter()
-        detection = self.detector.detect(image)
+        return self.observe(self.detector.detect(image), timestamp_s, frame_seq, started)
+
+    def observe(
+        self,
+        detection: MarkerDetection,
+        timestamp_s: float,
+        frame_seq: int = 0,
+        started: float | None = None,
+    ) -> MarkerObservation:
+        """Label and transform blobs found by any detector (the benchmark feeds it baselines)."""
+        started = time.perf_counter() if started is None else started
         joints, reason, red_px = self._label(detection)
-        blue_px = MarkerDetection.points(detection.blue)
         return MarkerObservation(
             timestamp_s=timestamp_s,
             frame_seq=frame_seq,
             joints_mm=None if joints is None else frozen(joints),
             flag_reason=reason,
             red_px=frozen(red_px),
-            blue_px=frozen(blue_px),
+            blue_px=frozen(MarkerDetection.points(detection.blue)),
             process_ms=(time.perf_counter() - started) * 1e3,
         )
 
