@@ -2,48 +2,54 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Literal
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.api.types import JsonFloat, JsonInt
 from cdmsense.protocol import MAX_RATE_HZ, MAX_TARGET_STEPS, MIN_RATE_HZ, MIN_TARGET_STEPS
-from cdmsense.rig.errors import CommandRejected, CommandTimeout, LinkDown, MotionInterrupted, RigError
-
-StrictSteps = Annotated[int, Field(strict=True, ge=MIN_TARGET_STEPS, le=MAX_TARGET_STEPS)]
+from cdmsense.rig.errors import (
+    CommandRejected,
+    CommandTimeout,
+    DoneTimeout,
+    LinkDown,
+    MotionInterrupted,
+    RigError,
+)
 
 
 class MoveRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     actuator: Literal["A", "B"] = Field(description="A bends positive, B negative")
-    target: StrictSteps = Field(description="absolute target, steps (0..1440)")
+    target: JsonInt = Field(ge=MIN_TARGET_STEPS, le=MAX_TARGET_STEPS,
+                            description="absolute target, steps (0..1440)")
     wait: bool = Field(False, description="answer only when the firmware reports DONE")
-    timeout_s: Annotated[float, Field(gt=0, le=120)] = 30.0
+    timeout_s: JsonFloat = Field(30.0, gt=0, le=120, description="wait for DONE at most, s")
 
 
 class SlideRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     side: Literal["L", "R", "B"]
-    target: Annotated[int, Field(strict=True, ge=-(2**31), le=2**31 - 1)] = Field(
-        description="absolute rack position, encoder counts"
-    )
+    target: JsonInt = Field(ge=-(2**31), le=2**31 - 1,
+                            description="absolute rack position, encoder counts")
     wait: bool = False
 
 
 class RateRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    hz: Annotated[int, Field(strict=True, ge=MIN_RATE_HZ, le=MAX_RATE_HZ)] = Field(
-        description="sample rate, Hz (1..500)"
-    )
+    hz: JsonInt = Field(ge=MIN_RATE_HZ, le=MAX_RATE_HZ, description="sample rate, Hz (1..500)")
 
 
 class CommandResult(BaseModel):
     ok: bool = True
     command: str
+    done: bool | None = Field(None, description="for a move with `wait`: whether DONE came")
+    detail: str = ""
 
 
 def rig_error(exc: RigError) -> HTTPException:
@@ -71,15 +77,25 @@ RIG_ERRORS: dict[int | str, dict[str, str]] = {
 def router() -> APIRouter:
     api = APIRouter(prefix="/api/rig", tags=["rig"], dependencies=[TokenDep], responses=RIG_ERRORS)
 
-    @api.post("/move", response_model=CommandResult)
-    async def move(body: MoveRequest, services: ServicesDep) -> CommandResult:
-        """Move one actuator to an absolute target in steps (bounded 0..1440)."""
+    @api.post("/move", response_model=CommandResult,
+              responses={202: {"model": CommandResult,
+                               "description": "accepted, still moving when `timeout_s` ran out"}})
+    async def move(body: MoveRequest, services: ServicesDep, response: Response) -> CommandResult:
+        """Move one actuator to an absolute target in steps (bounded 0..1440).
+
+        With `wait`, answers when the firmware reports DONE, or with 202 and `done: false` if
+        the motion is still going after `timeout_s`.
+        """
+        command = f"MOVE {body.actuator} {body.target}"
         try:
             await services.rig.move(body.actuator, body.target, wait=body.wait,
                                     timeout_s=body.timeout_s)
+        except DoneTimeout as exc:
+            response.status_code = status.HTTP_202_ACCEPTED
+            return CommandResult(command=command, done=False, detail=str(exc))
         except RigError as exc:
             raise rig_error(exc) from exc
-        return CommandResult(command=f"MOVE {body.actuator} {body.target}")
+        return CommandResult(command=command, done=True if body.wait else None)
 
     @api.post("/stop", response_model=CommandResult)
     async def stop(services: ServicesDep) -> CommandResult:

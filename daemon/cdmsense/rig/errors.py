@@ -15,6 +15,10 @@ class CommandTimeout(RigError):
     """No ACK (or no DONE) arrived in time."""
 
 
+class DoneTimeout(CommandTimeout):
+    """The command was accepted (ACK OK) but its DONE did not come in time."""
+
+
 class CommandRejected(RigError):
     """The firmware answered ``ACK id,ERR,reason``."""
 

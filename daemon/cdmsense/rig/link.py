@@ -17,7 +17,13 @@ from typing import Literal
 
 from cdmsense import protocol as p
 from cdmsense.bus import Broadcast, Subscription
-from cdmsense.rig.errors import CommandRejected, CommandTimeout, LinkDown, MotionInterrupted
+from cdmsense.rig.errors import (
+    CommandRejected,
+    CommandTimeout,
+    DoneTimeout,
+    LinkDown,
+    MotionInterrupted,
+)
 from cdmsense.rig.port import Port, PortClosed, PortOpener
 
 log = logging.getLogger(__name__)
@@ -319,7 +325,9 @@ class RigLink:
         with contextlib.suppress(OSError):
             await port.close()
         lost = LinkDown(f"link to {self.opener.description} lost: {self.last_error}")
-        for fut in [*self._acks.values(), *self._dones.values()]:
+        pending: list[asyncio.Future[p.Ack] | asyncio.Future[None]] = [
+            *self._acks.values(), *self._dones.values()]
+        for fut in pending:
             if not fut.done():
                 fut.set_exception(lost)
         self._acks.clear()
@@ -450,7 +458,7 @@ class RigLink:
                     await done
             except TimeoutError:
                 self.counters.command_timeouts += 1
-                raise CommandTimeout(
+                raise DoneTimeout(
                     f"no DONE for {what} from {self.opener.description} within {timeout_s} s"
                 ) from None
         finally:

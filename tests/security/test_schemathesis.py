@@ -1,0 +1,56 @@
+"""Schemathesis against the daemon's own OpenAPI schema: every operation, with the token.
+
+No 5xx for any generated input, and every response as documented (status code, content type,
+schema). Bounded in examples per operation and in time; the daemon runs on the twin.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, Phase, given, settings
+
+from support.daemon import DaemonProcess, running_daemon, wait_until
+
+pytestmark = pytest.mark.slow
+
+EXAMPLES_PER_OPERATION = 12
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
+    with running_daemon(tmp_path_factory.mktemp("fuzz"), "--rig", "sim") as daemon:
+        with daemon.client() as client:
+            assert wait_until(lambda: client.get("/api/status").json()["rig"]["connected"], 15)
+        yield daemon
+
+
+@pytest.fixture(scope="module")
+def api_schema(daemon: DaemonProcess) -> schemathesis.BaseSchema:
+    return schemathesis.openapi.from_url(f"{daemon.base_url}/openapi.json")
+
+
+def test_api_never_fails_and_answers_as_documented(api_schema: schemathesis.BaseSchema,
+                                                   daemon: DaemonProcess) -> None:
+    # Driven by hand rather than through schemathesis' pytest plugin, which does not load on
+    # this pytest: one hypothesis run per operation, failures collected and reported together.
+    failures: dict[str, str] = {}
+    operations = 0
+    for result in api_schema.get_all_operations():
+        operation = result.ok()
+        operations += 1
+
+        @given(case=operation.as_strategy())
+        @settings(max_examples=EXAMPLES_PER_OPERATION, deadline=None, database=None,
+                  suppress_health_check=list(HealthCheck), phases=[Phase.generate])
+        def fuzz(case: schemathesis.Case) -> None:
+            case.call_and_validate(headers=daemon.auth, timeout=30)
+
+        try:
+            fuzz()
+        except Exception as exc:  # report every failing operation, not just the first
+            failures[operation.label] = f"{type(exc).__name__}: {exc}"[:2000]
+    assert operations >= 5
+    assert not failures, "\n\n".join(f"{k}\n{v}" for k, v in failures.items())
