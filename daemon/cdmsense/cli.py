@@ -117,5 +117,20 @@ def sim_rig(link: Path, seed: int, time_scale: float, no_slide: bool, log_level:
                                         slide=not no_slide))
 
 
+@main.command("calibrate-camera")
+@click.option("--images", type=click.Path(path_type=Path, exists=True, file_okay=False),
+              required=True, help="Folder of checkerboard photos (jpg/png).")
+@click.option("--pattern", default="9x6", show_default=True,
+              help="Inner corners of the board, COLSxROWS.")
+@click.option("--square-mm", type=float, default=1.0, show_default=True,
+              help="Edge of one square, mm (1 gives results in squares).")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def calibrate_camera(images: Path, pattern: str, square_mm: float, as_json: bool) -> None:
+    """Checkerboard calibration of a folder of images: RMS reprojection error (px), intrinsics."""
+    from cdmsense.vision.calibrate_cli import calibrate_camera_command
+
+    sys.exit(calibrate_camera_command(images, pattern, square_mm, as_json))
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
