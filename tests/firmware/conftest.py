@@ -16,7 +16,7 @@ import pytest
 # puts no test directory on sys.path by itself.
 sys.path.insert(0, str(Path(__file__).parent))
 
-from firmware_sil import HostLink, SilRig, build, in_ci, toolchain_missing  # noqa: E402
+from firmware_sil import HostLink, SilRig, build, in_ci, toolchain_missing
 
 VARIANTS = ("stepdir", "stepdir-slide", "mshield", "stepdir-joystick")
 

@@ -21,7 +21,7 @@ import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -65,8 +65,12 @@ def build(*variants: str) -> None:
         targets = [["-C", str(FIRMWARE_DIR / "sil")]]
         targets += [["-C", str(FIRMWARE_DIR), f"VARIANT={v}"] for v in variants]
         for args in targets:
-            run = subprocess.run(["make", "--no-print-directory", "-s", *args],
-                                 capture_output=True, text=True, check=False)
+            run = subprocess.run(
+                ["make", "--no-print-directory", "-s", *args],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
             if run.returncode != 0:
                 raise RuntimeError(f"make {' '.join(args)} failed:\n{run.stdout}\n{run.stderr}")
 
@@ -100,15 +104,15 @@ class TwinPhysics:
     step slides the rack by ``counts_per_rack_step`` encoder counts.
     """
 
-    def __init__(self, *, seed: int = 0, slide: bool = False, counts_per_rack_step: int = 1,
-                 **params: object) -> None:
+    def __init__(
+        self, *, seed: int = 0, slide: bool = False, counts_per_rack_step: int = 1, **params: object
+    ) -> None:
         from cdmsense.clock import ManualClock
         from cdmsense.sim.params import TwinParams
         from cdmsense.sim.world import TwinWorld
 
         self.clock = ManualClock()
-        self.params = TwinParams(seed=seed, slide=slide, actuator_speed_steps_s=1e6,
-                                 **params)  # type: ignore[arg-type]
+        self.params = TwinParams(seed=seed, slide=slide, actuator_speed_steps_s=1e6, **params)  # type: ignore[arg-type]
         self.world = TwinWorld(self.params, self.clock)
         self.steps = {"A": 0, "B": 0}
         self._counts_per_rack_step = counts_per_rack_step
@@ -126,8 +130,10 @@ class TwinPhysics:
         else:
             el, er = self.world.encoder_counts()
             now = el if channel == "L" else er
-            self.world.move_rack_by_hand(channel,  # type: ignore[arg-type]
-                                         now + direction * self._counts_per_rack_step)
+            self.world.move_rack_by_hand(
+                channel,  # type: ignore[arg-type]
+                now + direction * self._counts_per_rack_step,
+            )
 
     def adc_counts(self) -> tuple[float, float]:
         return self.world.rfs_adc()
@@ -194,12 +200,19 @@ class _State:
 class SilRig:
     """One running firmware on simavr, coupled to a physics model; use it as a context manager."""
 
-    def __init__(self, variant: str = "stepdir", physics: Physics | None = None, *,
-                 speed: float = 1.0, link: Path | None = None) -> None:
+    def __init__(
+        self,
+        variant: str = "stepdir",
+        physics: Physics | None = None,
+        *,
+        speed: float = 1.0,
+        link: Path | None = None,
+    ) -> None:
         self.variant = variant
         self.elf = elf_path(variant)
-        self.physics: Physics = physics if physics is not None else TwinPhysics(
-            slide=variant.endswith("slide"))
+        self.physics: Physics = (
+            physics if physics is not None else TwinPhysics(slide=variant.endswith("slide"))
+        )
         self._speed = speed
         self._link = link
         self._proc: subprocess.Popen[str] | None = None
@@ -218,9 +231,14 @@ class SilRig:
         cmd = [str(HARNESS), "--speed", str(self._speed), "--lockstep"]
         if self._link is not None:
             cmd += ["--link", str(self._link)]
-        self._proc = subprocess.Popen(cmd + [str(self.elf)], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                      text=True, bufsize=1)
+        self._proc = subprocess.Popen(
+            [*cmd, str(self.elf)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+        )
         assert self._proc.stdout is not None
         first = self._proc.stdout.readline().split()
         if len(first) != 2 or first[0] != "PTY":
@@ -228,8 +246,9 @@ class SilRig:
             raise RuntimeError(f"cdm_sil did not report its pty: {first!r}")
         self.pty_path = first[1]
         self._sync_inputs()  # the model's state before the firmware's first instruction counts
-        self._reader = threading.Thread(target=self._read, name=f"cdm_sil {self.variant}",
-                                        daemon=True)
+        self._reader = threading.Thread(
+            target=self._read, name=f"cdm_sil {self.variant}", daemon=True
+        )
         self._reader.start()
         return self
 
@@ -238,10 +257,8 @@ class SilRig:
         if proc is None:
             return
         self._stopping = True
-        try:
+        with suppress(OSError, ValueError):
             self.command("quit")
-        except (OSError, ValueError):
-            pass
         try:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
@@ -252,10 +269,8 @@ class SilRig:
         self._proc = None
         for pipe in (proc.stdin, proc.stdout):
             if pipe is not None:
-                try:
+                with suppress(OSError):
                     pipe.close()
-                except OSError:
-                    pass
         if self._state.error is not None:
             raise RuntimeError("the SIL coupling thread failed") from self._state.error
 
@@ -371,8 +386,9 @@ class SilRig:
             while not predicate():
                 left = deadline - time.monotonic()
                 if left <= 0 or self._state.exited is not None:
-                    raise AssertionError(f"timed out waiting for {what} "
-                                         f"(harness: {self._state.exited or 'running'})")
+                    raise AssertionError(
+                        f"timed out waiting for {what} (harness: {self._state.exited or 'running'})"
+                    )
                 self._cond.wait(min(left, 0.05))
 
     def wait_sim_time(self, t_s: float, timeout_s: float = 30.0) -> None:
@@ -398,7 +414,7 @@ class SilRig:
     def link_stats(self) -> dict[str, int]:
         raw = self.peek("g_link_stats", 8)
         names = ("lines_ok", "bad_crc", "malformed", "tx_dropped")
-        return {n: int.from_bytes(raw[2 * i: 2 * i + 2], "little") for i, n in enumerate(names)}
+        return {n: int.from_bytes(raw[2 * i : 2 * i + 2], "little") for i, n in enumerate(names)}
 
     def set_estop_input(self, pressed: bool) -> None:
         """Open (pressed) or close the normally-closed e-stop contact on pin 38 (PD7)."""
@@ -426,8 +442,9 @@ _symbols: dict[tuple[Path, float], dict[str, int]] = {}
 def symbol_address(elf: Path, symbol: str) -> int:
     key = (elf, elf.stat().st_mtime)
     if key not in _symbols:
-        out = subprocess.run(["avr-nm", "-C", str(elf)], capture_output=True, text=True,
-                             check=True).stdout
+        out = subprocess.run(
+            ["avr-nm", "-C", str(elf)], capture_output=True, text=True, check=True
+        ).stdout
         table: dict[str, int] = {}
         for line in out.splitlines():
             parts = line.split(maxsplit=2)
@@ -475,8 +492,13 @@ class HostLink:
             else:
                 self.messages.append(item)  # type: ignore[arg-type]
 
-    def wait_for(self, predicate: Callable[[proto.DeviceMessage], bool], timeout_s: float = 5.0,
-                 what: str = "a message", since: int = 0) -> proto.DeviceMessage:
+    def wait_for(
+        self,
+        predicate: Callable[[proto.DeviceMessage], bool],
+        timeout_s: float = 5.0,
+        what: str = "a message",
+        since: int = 0,
+    ) -> proto.DeviceMessage:
         """The first message from index ``since`` on that matches, reading until it comes."""
         deadline = time.monotonic() + timeout_s
         seen = since
@@ -487,8 +509,9 @@ class HostLink:
                 if predicate(msg):
                     return msg
             if time.monotonic() > deadline:
-                raise AssertionError(f"no {what} within {timeout_s} s; last messages: "
-                                     f"{self.messages[-5:]!r}")
+                raise AssertionError(
+                    f"no {what} within {timeout_s} s; last messages: {self.messages[-5:]!r}"
+                )
             self.pump()
 
     def request(self, message: proto.HostMessage, timeout_s: float = 5.0) -> proto.Ack:
@@ -496,8 +519,12 @@ class HostLink:
         mark = len(self.messages)
         self.send(message)
         ident = getattr(message, "id", None)
-        ack = self.wait_for(lambda m: isinstance(m, proto.Ack) and m.id == ident, timeout_s,
-                            f"ACK {ident}", since=mark)
+        ack = self.wait_for(
+            lambda m: isinstance(m, proto.Ack) and m.id == ident,
+            timeout_s,
+            f"ACK {ident}",
+            since=mark,
+        )
         assert isinstance(ack, proto.Ack)
         return ack
 
@@ -512,8 +539,9 @@ class HostLink:
         return [m for m in self.messages[since:] if isinstance(m, proto.Sample)]
 
     def latest_sample(self) -> proto.Sample:
-        return self.wait_for(lambda m: isinstance(m, proto.Sample), 5.0, "a sample",
-                             since=len(self.messages))  # type: ignore[return-value]
+        return self.wait_for(
+            lambda m: isinstance(m, proto.Sample), 5.0, "a sample", since=len(self.messages)
+        )  # type: ignore[return-value]
 
     def keepalive_wait(self, seconds: float) -> None:
         """Keep reading for ``seconds`` of wall time (pinging, unless keepalive is off)."""

@@ -28,7 +28,9 @@ def test_hello_protocol_1(sil_rig: SilRig) -> None:
     # The boot banner, straight from the UART tap: HELLO then EVT RESET.
     boot = [t.line for t in sil_rig.tap()[:2]]
     assert [proto.LineDecoder().feed(line.encode() + b"\n")[0] for line in boot] == [
-        proto.Hello("cdm_rig", "1.0.0", 1, ()), proto.Event("RESET", "POR")]
+        proto.Hello("cdm_rig", "1.0.0", 1, ()),
+        proto.Event("RESET", "POR"),
+    ]
 
 
 def test_slide_capability_and_hello_again(sil_rig_slide: SilRig) -> None:
@@ -157,10 +159,11 @@ def test_watchdog_trips_when_the_host_goes_silent(sil_rig: SilRig, host: HostLin
     host.keepalive = False
     assert host.request(proto.Move(61, "A", 1440)).ok
     last_line_s = sil_rig.sim_time_s
-    evt = host.wait_for(lambda m: isinstance(m, proto.Event) and m.kind != "RESET", 8.0,
-                        "EVT WATCHDOG")
+    evt = host.wait_for(
+        lambda m: isinstance(m, proto.Event) and m.kind != "RESET", 8.0, "EVT WATCHDOG"
+    )
     assert evt == proto.Event("WATCHDOG", "host_silent")
-    tripped_at = [t for t in sil_rig.tap() if "WATCHDOG" in t.line][0].t_s
+    tripped_at = next(t for t in sil_rig.tap() if "WATCHDOG" in t.line).t_s
     assert tripped_at - last_line_s == pytest.approx(2.0, abs=0.1)
     stopped_at = sil_rig.steps()["A"]
     assert 0 < stopped_at < 1440
@@ -227,8 +230,11 @@ def test_sample_rate_holds_within_2_percent(sil_rig: SilRig, host: HostLink, hz:
     while sil_rig.sim_time_s < start_cycle / F_CPU_HZ + duration_s + 0.1:
         host.keepalive_wait(0.1)
         assert time.monotonic() < deadline
-    lines = [t for t in sil_rig.tap() if t.line.startswith("$S,") and t.cycle > start_cycle
-             + F_CPU_HZ // hz]  # from the first full period after the RATE on
+    lines = [
+        t
+        for t in sil_rig.tap()
+        if t.line.startswith("$S,") and t.cycle > start_cycle + F_CPU_HZ // hz
+    ]  # from the first full period after the RATE on
     decoded = [proto.LineDecoder().feed(t.line.encode() + b"\n")[0] for t in lines]
     samples = [s for s in decoded if isinstance(s, proto.Sample)]
     assert len(samples) == len(lines) >= 20
@@ -300,5 +306,27 @@ def test_joystick_jogs_only_after_it_was_centred(firmware_built: None) -> None:
         host.keepalive_wait(0.2)
         s = host.latest_sample()
         assert s.mb == 0 and s.ma > held["A"]
-        assert [m for m in host.messages if isinstance(m, proto.Event) and m.kind == "LIMIT"][
-            0] == proto.Event("LIMIT", "B_MIN")
+        assert next(
+            m for m in host.messages if isinstance(m, proto.Event) and m.kind == "LIMIT"
+        ) == proto.Event("LIMIT", "B_MIN")
+
+
+@pytest.mark.slow
+def test_500_hz_overflows_the_line_and_shows_as_seq_gaps(sil_rig: SilRig, host: HostLink) -> None:
+    """115200 baud carries ~11.7 kB/s: at 500 Hz some sample lines do not fit. They are dropped
+    whole (never a torn line), seq still counts them, and ACKs still get through."""
+    assert host.request(proto.Rate(120, 500)).ok
+    start = sil_rig.cycle
+    sil_rig.wait_sim_time(start / F_CPU_HZ + 1.0)
+    assert host.request(proto.Ping(121)).ok
+    assert host.request(proto.Rate(122, 20)).ok
+    lines = [t for t in sil_rig.tap() if t.line.startswith("$S,") and t.cycle > start]
+    samples = [proto.LineDecoder().feed(t.line.encode() + b"\n")[0] for t in lines]
+    assert all(isinstance(s, proto.Sample) for s in samples)
+    seqs = [s.seq for s in samples]  # type: ignore[union-attr]
+    generated = seqs[-1] - seqs[0] + 1
+    assert len(seqs) < generated  # gaps
+    sent_rate = len(seqs) / ((lines[-1].cycle - lines[0].cycle) / F_CPU_HZ)
+    assert 150 < sent_rate < 400  # what fits: about 11 700 bytes/s over 35..45-byte lines
+    assert sil_rig.link_stats()["tx_dropped"] == generated - len(seqs)
+    assert not [e for e in host.errors if e.kind == "crc"]
