@@ -58,7 +58,7 @@ setInterval(() => {
   }
   body.innerHTML = rows.join("");
   const s = f.sample;
-  if (s) setText("#trace-readout", `R_L ${s.rl.toFixed(1)}  R_R ${s.rr.toFixed(1)}  E_L ${s.el_mm.toFixed(2)}  E_R ${s.er_mm.toFixed(2)}  A ${s.ma}  B ${s.mb}`);
+  if (s) setText("#trace-readout", `R_L ${s.rl.toFixed(1)} · R_R ${s.rr.toFixed(1)} ADC · E_L ${s.el_mm.toFixed(2)} · E_R ${s.er_mm.toFixed(2)} mm · A ${s.ma} · B ${s.mb} steps · seq ${f.seq}`);
 }, 200);
 
 function age(ms) { return ms < 1000 ? `${ms.toFixed(0)} ms` : `${(ms / 1000).toFixed(1)} s`; }
@@ -121,6 +121,7 @@ function renderStatus(st) {
   if (cam) setBadge("#badge-camera", cam.running === false ? "warn" : "ok", `camera${cam.fps ? ` ${Number(cam.fps).toFixed(0)} fps` : ""}`);
   else setBadge("#badge-camera", "", "camera off");
   trials.onStatus(st.trial);
+  camera.onStatus(st.camera ?? null);
 }
 
 // --- rig control ------------------------------------------------------------------------

@@ -44,6 +44,33 @@ export async function api(method, path, body) {
 export const get = (path) => api("GET", path);
 export const post = (path, body) => api("POST", path, body ?? {});
 
+let routes = null;
+/**
+ * Which routes this build serves, from its OpenAPI document: panels ask here first instead of
+ * probing endpoints (a probe's 404 would be logged as a console error on every page load).
+ * Resolves to a Set of "METHOD path" strings, or null when the document is unavailable.
+ */
+export function availableRoutes() {
+  routes ??= fetch("/openapi.json", { credentials: "same-origin" })
+    .then((r) => (r.ok ? r.json() : null))
+    .then((doc) => {
+      if (!doc?.paths) return null;
+      const out = new Set();
+      for (const [path, ops] of Object.entries(doc.paths)) {
+        for (const method of Object.keys(ops)) out.add(`${method.toUpperCase()} ${path}`);
+      }
+      return out;
+    })
+    .catch(() => { routes = null; return null; });
+  return routes;
+}
+
+/** True when the build has this route (or when it cannot tell: then the request decides). */
+export async function hasRoute(method, path) {
+  const set = await availableRoutes();
+  return set === null || set.has(`${method} ${path}`);
+}
+
 /** A human sentence for an error from api(). */
 export function describe(err) {
   if (err instanceof HttpError) {

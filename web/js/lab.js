@@ -1,6 +1,6 @@
 // Models (registry, active model, its Table I and per-joint error plot, activate another) and
 // the camera (annotated stream, calibrate, the calibration result).
-import { get, post, describe, fieldErrors } from "./api.js";
+import { get, post, describe, fieldErrors, hasRoute } from "./api.js";
 import { $, setText, markUnavailable, num, toast } from "./ui.js";
 
 const listOf = (data, key) => (Array.isArray(data) ? data : data?.[key] || data?.items || []);
@@ -32,6 +32,7 @@ export class ModelsPanel {
   async init() { await this.refresh(); }
 
   async refresh() {
+    if (!(await hasRoute("GET", "/api/models"))) { markUnavailable(this.panel); return; }
     let data;
     try {
       data = await get("/api/models");
@@ -140,26 +141,26 @@ export class CameraPanel {
   }
 
   async init() {
+    this.hasStream = await hasRoute("GET", "/api/camera/stream");
+    this.hasCalibration = await hasRoute("GET", "/api/calibration");
+    if (!this.hasStream && !this.hasCalibration) { markUnavailable(this.panel); return; }
+    if (this.hasCalibration) await this.loadCalibration();
+    else $("#calib-form").classList.add("hidden");
+  }
+
+  /** From the status poll: show the stream while the camera runs, a note when it is off. */
+  onStatus(camera) {
+    if (!this.hasStream) return;
     const img = $("#camera-img");
-    try {
-      const r = await fetch("/api/camera/snapshot.jpg", { credentials: "same-origin" });
-      if (r.status === 404) {
-        const body = await r.json().catch(() => null);
-        if (body?.detail === "Not Found") { markUnavailable(this.panel); return; }
-      }
-      if (r.ok) {
-        img.src = "/api/camera/stream";
-        setText("#camera-note", "");
-        img.addEventListener("error", () => { img.removeAttribute("src"); setText("#camera-note", "camera stream lost — reload to retry"); }, { once: true });
-      } else {
-        setText("#camera-note", `camera off (${r.status})`);
-        setTimeout(() => this.init(), 10000);
-      }
-    } catch {
-      setTimeout(() => this.init(), 5000);
-      return;
+    const on = Boolean(camera) && camera.running !== false;
+    if (on && !img.getAttribute("src")) {
+      img.src = "/api/camera/stream";
+      setText("#camera-note", "");
+      img.onerror = () => { img.removeAttribute("src"); setText("#camera-note", "camera stream lost; retrying"); };
+    } else if (!on) {
+      if (img.getAttribute("src")) img.removeAttribute("src");
+      setText("#camera-note", camera === null ? "no camera (start the daemon with --camera sim|INDEX|URL)" : "camera off");
     }
-    await this.loadCalibration();
   }
 
   async loadCalibration() {

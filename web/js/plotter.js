@@ -48,7 +48,7 @@ export class StripChart {
     ctx.clearRect(0, 0, w, h);
     const left = 52 * dpr;
     const right = 10 * dpr;
-    const gap = 8 * dpr;
+    const gap = 14 * dpr;
     const bottom = 16 * dpr;
     const n = this.strips.length;
     const stripH = (h - bottom - gap * (n + 1)) / n;

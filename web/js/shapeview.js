@@ -16,7 +16,7 @@ export class ShapeView {
     this.frame = null;
     this.dirty = true;
     this.rateHz = 0;
-    this.lastArrival = 0;
+    this.arrivals = [];
     this.colors = { accent: css("--accent"), truth: css("--warn"), bad: css("--bad"),
       text: css("--text"), muted: css("--muted"), line: css("--line"), good: css("--good") };
     new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
@@ -25,13 +25,12 @@ export class ShapeView {
   }
 
   update(frame) {
+    // Frames per second over the last two seconds (robust to bursty delivery).
     const now = performance.now();
-    if (this.lastArrival) {
-      const dt = now - this.lastArrival;
-      const hz = dt > 0 ? 1000 / dt : 0;
-      this.rateHz = this.rateHz ? 0.95 * this.rateHz + 0.05 * hz : hz;
-    }
-    this.lastArrival = now;
+    this.arrivals.push(now);
+    while (this.arrivals.length && now - this.arrivals[0] > 2000) this.arrivals.shift();
+    const span = (now - this.arrivals[0]) / 1000;
+    this.rateHz = this.arrivals.length > 1 && span > 0 ? (this.arrivals.length - 1) / span : 0;
     this.frame = frame;
     this.dirty = true;
   }

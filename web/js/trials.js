@@ -1,6 +1,6 @@
 // Trials and campaigns: the form (with the server's 422 messages per field), live progress with
 // ETA, pause/resume/abort, the rows as they come, CSV and archive downloads, operator prompts.
-import { get, post, describe, fieldErrors } from "./api.js";
+import { get, post, describe, fieldErrors, hasRoute } from "./api.js";
 import { $, setText, markUnavailable, showFieldErrors, fmtDuration, num, toast } from "./ui.js";
 
 const ACTIVE = new Set(["queued", "running", "paused"]);
@@ -24,19 +24,22 @@ export class TrialsPanel {
     this.hintRows();
   }
 
+  unavailable() {
+    this.available = false;
+    markUnavailable(this.panel);
+    const note = $("#panel-rows .table-scroll");
+    note.insertAdjacentHTML("beforebegin", '<div class="na">Trial rows are not available in this build.</div>');
+    note.classList.add("hidden");
+  }
+
   async init() {
+    if (!(await hasRoute("GET", "/api/trials"))) { this.unavailable(); return; }
     try {
       const list = listOf(await get("/api/trials"), "trials");
       const last = list.reduce((a, t) => (!a || t.id > a.id ? t : a), null);
       if (last) await this.show(last.id);
     } catch (err) {
-      if (err.notAvailable) {
-        this.available = false;
-        markUnavailable(this.panel);
-        const note = $("#panel-rows .table-scroll");
-        note.insertAdjacentHTML("beforebegin", '<div class="na">Trial rows are not available in this build.</div>');
-        note.classList.add("hidden");
-      }
+      if (err.notAvailable) this.unavailable();
     }
   }
 
@@ -221,6 +224,7 @@ export class CampaignPanel {
   }
 
   async init() {
+    if (!(await hasRoute("GET", "/api/campaigns"))) { markUnavailable(this.panel); return; }
     try {
       const list = listOf(await get("/api/campaigns"), "campaigns");
       const last = list.reduce((a, c) => (!a || c.id > a.id ? c : a), null);
