@@ -39,8 +39,8 @@ class TwinParams:
     stiffening: float = 0.25
 
     # --- friction hysteresis (tendon/notch friction, grows with tension and toward the tip) ---
-    hysteresis_base: float = 0.03  # play of notch 1 as a fraction of the drive, at pretension 1
-    hysteresis_tip: float = 0.10  # play of the last notch, at pretension 1
+    hysteresis_base: float = 0.02  # play of notch 1 as a fraction of the drive, at pretension 1
+    hysteresis_tip: float = 0.07  # play of the last notch, at pretension 1
     pretension: float = 1.0  # tendon pretension relative to the paper's set-up (0 = slack)
     pretension_sensitivity: float = 1.0  # play scales with (1 + s) / (1 + s * pretension)
 
