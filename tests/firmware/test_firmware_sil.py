@@ -328,5 +328,6 @@ def test_500_hz_overflows_the_line_and_shows_as_seq_gaps(sil_rig: SilRig, host: 
     assert len(seqs) < generated  # gaps
     sent_rate = len(seqs) / ((lines[-1].cycle - lines[0].cycle) / F_CPU_HZ)
     assert 150 < sent_rate < 400  # what fits: about 11 700 bytes/s over 35..45-byte lines
-    assert sil_rig.link_stats()["tx_dropped"] == generated - len(seqs)
+    # Every gap inside the window was counted (drops at its edges fall outside it).
+    assert 0 <= sil_rig.link_stats()["tx_dropped"] - (generated - len(seqs)) <= 2
     assert not [e for e in host.errors if e.kind == "crc"]
