@@ -1,0 +1,297 @@
+"""The daemon's estimator: a model registry over folders, one active ONNX session, latency.
+
+``Estimator(model_dirs, active=None, threads=1, budget_us=1000)`` scans the folders for
+``*.onnx`` files with sidecars (first folder wins on equal names), activates ``active`` (a name
+or a path) or else the first usable of ``PREFERRED``. :meth:`Estimator.predict` runs one sample
+through the active session and returns the joint at the sensor's section (all five with a
+full-shape model); every call's latency goes into the active model's histogram, and a warning is
+logged once when the recent p99 leaves the budget (and a line when it is back).
+:meth:`Estimator.activate` builds and checks the new session first and only then swaps the one
+reference ``predict`` reads, so a running stream never sees a half-loaded model.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+
+from cdmsense.estimator.latency import LatencyHistogram
+from cdmsense.estimator.model import OnnxModel
+from cdmsense.estimator.sidecar import ModelError, load_sidecar
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BUDGET_US = 1000.0
+PREFERRED: tuple[str, ...] = ("fast", "paper", "full")
+BUDGET_CHECK_EVERY = 256
+
+
+class UnknownModel(KeyError):
+    """No model of that name in the registry."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "unknown model"
+
+
+class NoActiveModel(RuntimeError):
+    """predict() without an active model."""
+
+
+@dataclass(frozen=True, slots=True)
+class JointEstimate:
+    n: int  # joint 1 (proximal) .. 5 (distal)
+    x_mm: float
+    y_mm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    model: str
+    joints: tuple[JointEstimate, ...]  # the section's joint, or all five (full-shape model)
+    latency_us: float  # the ONNX Runtime call
+
+
+@dataclass(frozen=True, slots=True)
+class ModelEntry:
+    """One registry row: a usable model's summary, or a broken one's error."""
+
+    name: str
+    path: Path
+    ok: bool
+    error: str | None = None
+    sidecar: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        sc = self.sidecar
+        arch = sc.get("architecture", {})
+        test = sc.get("metrics", {}).get("test", {})
+        ds = sc.get("dataset", {})
+        return {
+            "name": self.name, "path": str(self.path), "ok": self.ok, "error": self.error,
+            "variant": sc.get("variant"), "outputs": sc.get("output_joints"),
+            "width": arch.get("width"), "precision": arch.get("precision"),
+            "parameters": arch.get("parameters"), "onnx_bytes": sc.get("onnx_bytes"),
+            "metrics": {"mean_mm": test.get("mean_mm"), "se_mm": test.get("se_mm"),
+                        "total_mean_mm": test.get("total_mean_mm"),
+                        "total_se_mm": test.get("total_se_mm"), "r2": test.get("r2")}
+            if test else None,
+            "dataset": {"source": ds.get("source"), "path": ds.get("path"),
+                        "manifest_sha256": ds.get("manifest_sha256")} if ds else None,
+            "software": sc.get("software", {}).get("cdmsense"),
+        }
+
+
+def scan_models(dirs: Sequence[Path]) -> dict[str, ModelEntry]:
+    """Every ``*.onnx`` under ``dirs`` (not recursive), sidecar-checked; first folder wins."""
+    found: dict[str, ModelEntry] = {}
+    for d in dirs:
+        d = Path(d)
+        if not d.is_dir():
+            continue
+        for path in sorted(d.glob("*.onnx")):
+            if path.stem in found:
+                log.info("model %s in %s is shadowed by %s", path.stem, d,
+                         found[path.stem].path)
+                continue
+            try:
+                sc = load_sidecar(path)
+            except ModelError as exc:
+                found[path.stem] = ModelEntry(path.stem, path, False, str(exc))
+                continue
+            found[path.stem] = ModelEntry(path.stem, path, True, None, sc.raw)
+    return found
+
+
+@dataclass(slots=True)
+class _Active:
+    model: OnnxModel
+    latency: LatencyHistogram
+    all_joints: bool
+
+
+class Estimator:
+    """Registry, active session, per-call latency histogram and budget watch."""
+
+    def __init__(self, model_dirs: Sequence[Path], *, active: str | Path | None = None,
+                 threads: int = 1, budget_us: float = DEFAULT_BUDGET_US,
+                 window: int = 4096) -> None:
+        self.model_dirs = [Path(d) for d in model_dirs]
+        self.threads = threads
+        self.budget_us = budget_us
+        self._window = window
+        self._lock = threading.Lock()
+        self._entries: dict[str, ModelEntry] = {}
+        self._histograms: dict[str, LatencyHistogram] = {}
+        self._active: _Active | None = None
+        self._over_budget = False
+        self.budget_warnings = 0
+        self.calls = 0
+        self.rescan()
+        if active is not None:
+            self.activate(active)
+        else:
+            for name in (*PREFERRED, *sorted(self._entries)):
+                entry = self._entries.get(name)
+                if entry is None or not entry.ok:
+                    continue
+                try:
+                    self.activate(name)
+                    break
+                except ModelError as exc:
+                    log.warning("model %s not usable: %s", name, exc)
+
+    # --- registry -----------------------------------------------------------------------------
+
+    def rescan(self) -> dict[str, ModelEntry]:
+        entries = scan_models(self.model_dirs)
+        with self._lock:
+            self._entries = entries
+        return entries
+
+    def models(self) -> list[dict[str, Any]]:
+        """The registry, each with ``active`` and its latency so far (None if never used)."""
+        active = self.active_name
+        out = []
+        for name, entry in sorted(self.rescan().items()):
+            row = entry.summary()
+            row["active"] = name == active
+            hist = self._histograms.get(name)
+            row["latency_us"] = None if hist is None or hist.count == 0 else {
+                "calls": hist.count, "p50": hist.recent_quantile_us(0.5),
+                "p99": hist.recent_quantile_us(0.99), "max": hist.max_us}
+            out.append(row)
+        return out
+
+    @property
+    def active_name(self) -> str | None:
+        a = self._active
+        return None if a is None else a.model.name
+
+    @property
+    def active_model(self) -> OnnxModel | None:
+        a = self._active
+        return None if a is None else a.model
+
+    def activate(self, name: str | Path) -> ModelEntry:
+        """Load, check and switch to a model; raises UnknownModel or ModelError, keeping the old.
+
+        Blocking (reads the file and builds a session: ~0.1 s for the paper's 16.8 MB); call it
+        from a thread in async code.
+        """
+        path: Path | None = None
+        key = str(name)
+        if isinstance(name, Path) or key.endswith(".onnx"):
+            path = Path(name)
+            key = path.stem
+        else:
+            entry = self._entries.get(key) or self.rescan().get(key)
+            if entry is None:
+                raise UnknownModel(f"no model named {key!r} in "
+                                   f"{', '.join(str(d) for d in self.model_dirs)}")
+            if not entry.ok:
+                raise ModelError(entry.error or f"model {key} is not usable")
+            path = entry.path
+        model = OnnxModel(path, threads=self.threads)  # may raise: the old one stays active
+        with self._lock:
+            hist = self._histograms.setdefault(model.name, LatencyHistogram(self._window))
+            previous = self.active_name
+            self._active = _Active(model, hist, model.sidecar.all_joints)
+            self._over_budget = False
+            if model.name not in self._entries:
+                self._entries[model.name] = ModelEntry(model.name, path, True, None,
+                                                       model.sidecar.raw)
+        log.info("estimator: model %s active (was %s), %s, %d thread(s)", model.name, previous,
+                 path, self.threads)
+        return self._entries[model.name]
+
+    # --- inference ----------------------------------------------------------------------------
+
+    def predict(self, rl: float, rr: float, el_mm: float, er_mm: float,
+                section: int) -> Estimate:
+        """The joint at ``section`` (1..5) — or all five with a full-shape model — in mm."""
+        active = self._active  # one read: a concurrent activate() cannot tear this call
+        if active is None:
+            raise NoActiveModel("no model is active (none found in "
+                                f"{', '.join(str(d) for d in self.model_dirs)})")
+        if not 1 <= section <= 5:
+            raise ValueError(f"section {section} outside 1..5")
+        t0 = time.perf_counter_ns()
+        out = active.model.predict_one(rl, rr, el_mm, er_mm)
+        latency_us = (time.perf_counter_ns() - t0) / 1000.0
+        active.latency.record(latency_us)
+        self.calls += 1
+        if self.calls % BUDGET_CHECK_EVERY == 0:
+            self._check_budget(active)
+        if active.all_joints:
+            joints = tuple(JointEstimate(k + 1, float(out[2 * k]), float(out[2 * k + 1]))
+                           for k in range(5))
+        else:
+            joints = (JointEstimate(section, float(out[0]), float(out[1])),)
+        return Estimate(active.model.name, joints, latency_us)
+
+    def _check_budget(self, active: _Active) -> None:
+        p99 = active.latency.recent_quantile_us(0.99)
+        if p99 is None:
+            return
+        if p99 > self.budget_us and not self._over_budget:
+            self._over_budget = True
+            self.budget_warnings += 1
+            log.warning("estimator: model %s p99 latency %.0f µs is over the %.0f µs budget "
+                        "(last %d calls)", active.model.name, p99, self.budget_us,
+                        active.latency.recent_count)
+        elif p99 <= self.budget_us and self._over_budget:
+            self._over_budget = False
+            log.info("estimator: model %s p99 latency %.0f µs back within the budget",
+                     active.model.name, p99)
+
+    # --- status and metrics -------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        active = self._active
+        hist = None if active is None else active.latency
+        sc = {} if active is None else active.model.sidecar.raw
+        return {
+            "active": None if active is None else active.model.name,
+            "variant": sc.get("variant"),
+            "outputs": sc.get("output_joints"),
+            "p50_us": None if hist is None else hist.recent_quantile_us(0.5),
+            "p99_us": None if hist is None else hist.recent_quantile_us(0.99),
+            "calls": 0 if hist is None else hist.count,
+            "budget_us": self.budget_us,
+            "over_budget": self._over_budget,
+            "warnings": self.budget_warnings,
+            "threads": self.threads,
+            "models": len(self._entries),
+        }
+
+    def collect_metrics(self) -> Iterator[Metric]:
+        for name, hist in sorted(self._histograms.items()):
+            yield from hist.prometheus("cdmsense_estimator_latency_seconds",
+                                       "ONNX Runtime time per estimate", {"model": name})
+        budget = GaugeMetricFamily("cdmsense_estimator_budget_seconds",
+                                   "latency budget per estimate")
+        budget.add_metric([], self.budget_us / 1e6)
+        yield budget
+        warnings = CounterMetricFamily("cdmsense_estimator_budget_warnings",
+                                       "times the recent p99 left the latency budget")
+        warnings.add_metric([], float(self.budget_warnings))
+        yield warnings
+        p99 = GaugeMetricFamily("cdmsense_estimator_p99_seconds",
+                                "recent p99 latency of the active model", labels=["model"])
+        active = self._active
+        if active is not None:
+            value = active.latency.recent_quantile_us(0.99)
+            p99.add_metric([active.model.name], 0.0 if value is None else value / 1e6)
+        yield p99
+        info = GaugeMetricFamily("cdmsense_estimator_active_model",
+                                 "1 for the active model", labels=["model"])
+        if active is not None:
+            info.add_metric([active.model.name], 1.0)
+        yield info

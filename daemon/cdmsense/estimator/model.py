@@ -1,0 +1,107 @@
+"""One ONNX model and its sidecar, loaded into an ONNX Runtime session and checked.
+
+A model is refused (:class:`~cdmsense.estimator.sidecar.ModelError`, naming the file and what
+is wrong) when its sidecar is missing or malformed, when the ONNX file is not the one the sidecar
+describes (sha256), when ONNX Runtime cannot load it, when its input or output names, types or
+widths differ from the sidecar's, or when a trial inference does not give finite numbers of the
+declared shape.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import onnxruntime as ort
+
+from cdmsense.estimator.sidecar import ModelError, Sidecar, load_sidecar
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def session_options(threads: int) -> Any:
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # A single-threaded session must not spin a thread pool waiting for work.
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return opts
+
+
+class OnnxModel:
+    """A checked, ready session: :meth:`predict_one` for the stream, :meth:`predict` for batches."""
+
+    def __init__(self, path: Path, *, threads: int = 1) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelError(f"{self.path}: no such model file")
+        self.sidecar: Sidecar = load_sidecar(self.path)
+        data = self.path.read_bytes()
+        want = self.sidecar.raw.get("onnx_sha256")
+        got = hashlib.sha256(data).hexdigest()
+        if want is not None and want != got:
+            raise ModelError(f"{self.path.name}: the ONNX file is not the one its sidecar "
+                             f"describes (sha256 {got[:12]}…, the sidecar says {str(want)[:12]}…)")
+        try:
+            self._session = ort.InferenceSession(data, session_options(threads),
+                                                 providers=["CPUExecutionProvider"])
+        except Exception as exc:  # ORT raises its own Fail/InvalidProtobuf/... types
+            raise ModelError(f"{self.path.name}: ONNX Runtime cannot load it: "
+                             f"{type(exc).__name__}: {str(exc).strip()[:300]}") from exc
+        self._check_io()
+        self.threads = threads
+        self._input = self.sidecar.input_name
+        self._output = self.sidecar.output_name
+        self._buf = np.zeros((1, 4), dtype=np.float32)
+        probe = self.predict(np.array([[512.0, 512.0, 50.0, 50.0]]))
+        if probe.shape != (1, self.sidecar.output_width) or not np.all(np.isfinite(probe)):
+            raise ModelError(f"{self.path.name}: a trial inference gave {probe.shape} "
+                             f"{probe.ravel()[:4]}, not {self.sidecar.output_width} finite values")
+
+    @property
+    def name(self) -> str:
+        return self.path.stem
+
+    @property
+    def output_width(self) -> int:
+        return self.sidecar.output_width
+
+    def _check_io(self) -> None:
+        sc = self.sidecar
+        inputs = self._session.get_inputs()
+        outputs = self._session.get_outputs()
+        where = self.path.name
+        if [i.name for i in inputs] != [sc.input_name]:
+            raise ModelError(f"{where}: the graph's inputs {[i.name for i in inputs]} do not "
+                             f"match the sidecar's [{sc.input_name!r}]")
+        if not outputs or outputs[0].name != sc.output_name:
+            raise ModelError(f"{where}: the graph's outputs {[o.name for o in outputs]} do not "
+                             f"match the sidecar's [{sc.output_name!r}]")
+        for kind, arg, width in (("input", inputs[0], sc.input_width),
+                                 ("output", outputs[0], sc.output_width)):
+            if arg.type != "tensor(float)":
+                raise ModelError(f"{where}: {kind} {arg.name} is {arg.type}, not float32")
+            shape = list(arg.shape)
+            if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != width):
+                raise ModelError(f"{where}: {kind} {arg.name} has shape {shape}, the sidecar "
+                                 f"says [batch, {width}]")
+
+    def predict(self, x: FloatArray) -> FloatArray:
+        """Rows of ``(R_L, R_R, E_L, E_R)`` → rows of outputs in mm (float64)."""
+        arr = np.ascontiguousarray(np.asarray(x, dtype=np.float32).reshape(-1, 4))
+        out = self._session.run([self._output], {self._input: arr})[0]
+        return np.asarray(out, dtype=np.float64)
+
+    def predict_one(self, rl: float, rr: float, el_mm: float, er_mm: float) -> Any:
+        """One sample, no allocation on the way in; the float32 output row."""
+        buf = self._buf
+        buf[0, 0] = rl
+        buf[0, 1] = rr
+        buf[0, 2] = el_mm
+        buf[0, 3] = er_mm
+        return self._session.run([self._output], {self._input: buf})[0][0]

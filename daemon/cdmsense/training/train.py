@@ -1,0 +1,350 @@
+"""Training the calibration network: ``cdmsense train`` (:func:`train_command`).
+
+Dataset → seeded split by trial → network (the paper's, or narrower) → Adam on the MSE of the
+normalised outputs, one-cycle learning rate, early stopping on the validation loss (the best
+epoch's weights are kept) → ONNX export checked against PyTorch → sidecar, Fig. 6 and the
+evaluation report (Table I, baselines, Fig. 7/8) beside the model.
+
+Normalisation (inside the exported graph): inputs are centred and whitened with the training
+split's covariance (E_L and E_R both carry the section depth, so they are strongly correlated;
+whitening hands the network their difference, the bend, as its own unit-variance feature, which
+brought the tip error down about sevenfold against per-column scaling); outputs are standardised
+per column.
+
+Variants: ``paper`` (width 1024, one joint out), ``fast`` (the same at width 128 by default) and
+``full`` (all five joints out; width 256 by default). The paper model at width 1024 trains in
+about three minutes on two cores with the defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cdmsense import __version__
+from cdmsense.training.dataset import (
+    Dataset,
+    DatasetError,
+    Split,
+    Variant,
+    inputs_of,
+    load_dataset,
+    split_by_trial,
+    targets_of,
+)
+from cdmsense.training.metrics import r2_score
+
+FloatArray = npt.NDArray[np.float64]
+
+TRAIN_EXTRA_HINT = ("cdmsense train needs PyTorch, which is not installed: install the train "
+                    "extra (pip install 'cdmsense[train]', or `make test` in a checkout)")
+DEFAULT_WIDTH: dict[str, int] = {"paper": 1024, "fast": 128, "full": 256}
+
+
+@dataclass(frozen=True, slots=True)
+class TrainConfig:
+    variant: Variant = "paper"
+    width: int | None = None
+    epochs: int = 60
+    seed: int = 0
+    batch_size: int = 64
+    lr: float = 3e-3
+    patience: int = 20
+    threads: int = 2
+    validation_fraction: float = 0.2
+    test_fraction: float = 0.2
+    name: str | None = None
+    int8: bool = False  # also write <name>-int8.onnx (dynamic int8 quantisation)
+
+    @property
+    def resolved_width(self) -> int:
+        return self.width or DEFAULT_WIDTH[self.variant]
+
+    @property
+    def model_name(self) -> str:
+        return self.name or self.variant
+
+
+@dataclass(slots=True)
+class History:
+    epoch: list[int] = field(default_factory=list)
+    train_loss: list[float] = field(default_factory=list)
+    val_loss: list[float] = field(default_factory=list)
+    train_r2: list[float] = field(default_factory=list)
+    val_r2: list[float] = field(default_factory=list)
+    lr: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class Normalisation:
+    x_mean: FloatArray
+    x_whiten: FloatArray  # (4, 4): z = (x - mean) @ whiten
+    y_mean: FloatArray
+    y_scale: FloatArray
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"inside_graph": True,
+                "input": "z = (x - input_mean) @ input_whitening (ZCA whitening, training split)",
+                "input_mean": self.x_mean.tolist(), "input_whitening": self.x_whiten.tolist(),
+                "output": "y = z_out * output_scale + output_mean",
+                "output_mean": self.y_mean.tolist(), "output_scale": self.y_scale.tolist()}
+
+
+@dataclass(slots=True)
+class TrainResult:
+    onnx_path: Path
+    sidecar: dict[str, Any]
+    history: History
+    module: Any  # the Normalised torch module (raw units in, mm out)
+    dataset: Dataset
+    split: Split
+    extra_paths: list[Path] = field(default_factory=list)
+
+
+def fit_normalisation(x: FloatArray, y: FloatArray) -> Normalisation:
+    x_mean = x.mean(axis=0)
+    cov = np.cov((x - x_mean).T)
+    evals, evecs = np.linalg.eigh(cov)
+    evals = np.maximum(evals, 1e-12 * max(float(evals.max()), 1e-12))
+    whiten = evecs @ np.diag(1.0 / np.sqrt(evals)) @ evecs.T  # ZCA: symmetric
+    y_mean = y.mean(axis=0)
+    y_scale = y.std(axis=0)
+    y_scale[y_scale == 0] = 1.0
+    return Normalisation(x_mean, whiten, y_mean, y_scale)
+
+
+def build_module(outputs: int, width: int, norm: Normalisation) -> tuple[Any, Any]:
+    """(net, Normalised wrapper)."""
+    import torch
+    from torch import nn
+
+    from cdmsense.training.network import CalibrationNet
+
+    class Whitened(nn.Module):  # type: ignore[misc]
+        """``(x - mean) @ W`` → net → ``* scale + mean``; everything float32, inside the graph."""
+
+        def __init__(self, net: Any) -> None:
+            super().__init__()
+            self.net = net
+            self.register_buffer("x_mean", torch.tensor(norm.x_mean, dtype=torch.float32))
+            self.register_buffer("x_whiten", torch.tensor(norm.x_whiten, dtype=torch.float32))
+            self.register_buffer("y_mean", torch.tensor(norm.y_mean, dtype=torch.float32))
+            self.register_buffer("y_scale", torch.tensor(norm.y_scale, dtype=torch.float32))
+
+        def forward(self, x: Any) -> Any:
+            z = torch.matmul(x - self.x_mean, self.x_whiten)
+            return self.net(z) * self.y_scale + self.y_mean
+
+    net = CalibrationNet(outputs, width)
+    return net, Whitened(net)
+
+
+def _seed_everything(seed: int) -> Any:
+    import torch
+
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    return torch.Generator().manual_seed(seed)
+
+
+def train_model(data: Dataset | Path, out_dir: Path, config: TrainConfig, *,
+                progress: bool = True, report: bool = True) -> TrainResult:
+    """Train, export, check and write one model (and its report) into ``out_dir``."""
+    import torch
+
+    from cdmsense.training.export import (
+        MAX_EXPORT_DIFF_MM,
+        OPSET,
+        check_against_torch,
+        onnx_bytes,
+        ort_predict,
+        quantize_int8,
+        sidecar_io,
+        write_model,
+    )
+    from cdmsense.training.network import parameter_count
+
+    t_start = time.perf_counter()
+    torch.set_num_threads(max(1, config.threads))
+    dataset = data if isinstance(data, Dataset) else load_dataset(data)
+    split = split_by_trial(dataset.trials, config.seed,
+                           validation_fraction=config.validation_fraction,
+                           test_fraction=config.test_fraction)
+    variant = config.variant
+    tr = dataset.subset(split.train)
+    va = dataset.subset(split.validation) or tr
+    te = dataset.subset(split.test) or va
+    x_tr, y_tr = inputs_of(tr), targets_of(tr, variant)
+    x_va, y_va = inputs_of(va), targets_of(va, variant)
+    x_te = inputs_of(te)
+    norm = fit_normalisation(x_tr, y_tr)
+
+    gen = _seed_everything(config.seed)
+    width = config.resolved_width
+    net, module = build_module(y_tr.shape[1], width, norm)
+
+    def z_in(x: FloatArray) -> Any:
+        return torch.tensor((x - norm.x_mean) @ norm.x_whiten, dtype=torch.float32)
+
+    def z_out(y: FloatArray) -> Any:
+        return torch.tensor((y - norm.y_mean) / norm.y_scale, dtype=torch.float32)
+
+    xt, yt = z_in(x_tr), z_out(y_tr)
+    xv, yv = z_in(x_va), z_out(y_va)
+    batches = math.ceil(len(xt) / config.batch_size)
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr,
+                                                total_steps=config.epochs * batches)
+    history = History()
+    best_val = math.inf
+    best_epoch = 0
+    best_state: dict[str, Any] | None = None
+    bar: Any = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.epochs, desc=f"train {config.model_name} (w{width})",
+                   unit="epoch", file=sys.stderr, dynamic_ncols=True)
+    try:
+        for epoch in range(1, config.epochs + 1):
+            net.train()
+            perm = torch.randperm(len(xt), generator=gen)
+            total = 0.0
+            for i in range(0, len(xt), config.batch_size):
+                idx = perm[i:i + config.batch_size]
+                opt.zero_grad(set_to_none=True)
+                loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+                loss.backward()
+                opt.step()
+                sched.step()
+                total += float(loss.detach()) * len(idx)
+            net.eval()
+            with torch.no_grad():
+                p_tr = net(xt).numpy()
+                p_va = net(xv).numpy()
+            train_loss = float(np.mean((p_tr - yt.numpy()) ** 2))
+            val_loss = float(np.mean((p_va - yv.numpy()) ** 2))
+            scale = norm.y_scale
+            history.epoch.append(epoch)
+            history.train_loss.append(train_loss)
+            history.val_loss.append(val_loss)
+            history.train_r2.append(r2_score(y_tr, p_tr * scale + norm.y_mean))
+            history.val_r2.append(r2_score(y_va, p_va * scale + norm.y_mean))
+            history.lr.append(float(sched.get_last_lr()[0]))
+            if val_loss < best_val:
+                best_val, best_epoch = val_loss, epoch
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            if bar is not None:
+                bar.set_postfix(loss=f"{train_loss:.2e}", val=f"{val_loss:.2e}",
+                                r2=f"{history.val_r2[-1]:.5f}", best=best_epoch)
+                bar.update(1)
+            if epoch - best_epoch >= config.patience:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    module.eval()
+    train_s = time.perf_counter() - t_start
+
+    data_bytes = onnx_bytes(module, y_tr.shape[1])
+    diff_mm = check_against_torch(data_bytes, module, x_te)
+
+    from cdmsense.training.evaluate import evaluate_predictions
+
+    metrics = evaluate_predictions(dataset, split, variant, lambda x: ort_predict(data_bytes, x))
+    params = parameter_count(net)
+    sidecar: dict[str, Any] = {
+        "variant": variant,
+        **sidecar_io(variant),
+        "normalisation": norm.as_dict(),
+        "architecture": {
+            "type": "residual MLP (paper §III-D)", "width": width, "blocks": 2,
+            "layers": f"Linear(4→{width}), ReLU, 2 × ResidualBlock({width}), "
+                      f"Linear({width}→{y_tr.shape[1]})",
+            "residual_block": "ReLU(x + Linear(ReLU(Linear(x))))",
+            "parameters": params, "weights_bytes_fp32": 4 * params, "precision": "fp32",
+        },
+        "dataset": dataset.describe(),
+        "split": split.as_dict(),
+        "training": {
+            **{k: v for k, v in asdict(config).items() if k not in ("name", "int8")},
+            "width": width, "optimizer": "Adam", "loss": "MSE (normalised outputs)",
+            "lr_schedule": "one-cycle", "early_stopping": f"patience {config.patience} epochs "
+            "on the validation loss, best epoch's weights kept",
+            "epochs_run": history.epoch[-1] if history.epoch else 0, "best_epoch": best_epoch,
+            "best_val_loss": best_val, "seconds": round(train_s, 1),
+            "history": {"train_loss": history.train_loss, "val_loss": history.val_loss,
+                        "train_r2": history.train_r2, "val_r2": history.val_r2},
+        },
+        "metrics": {**metrics, "export_max_abs_diff_mm": diff_mm,
+                    "export_limit_mm": MAX_EXPORT_DIFF_MM},
+        "software": {"cdmsense": __version__, "torch": torch.__version__,
+                     "python": platform.python_version(), "opset": OPSET},
+        "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    out_dir = Path(out_dir)
+    onnx_path = write_model(out_dir, config.model_name, data_bytes, sidecar)
+    extra: list[Path] = []
+    from cdmsense.training.plots import plot_training
+
+    fig6 = out_dir / f"{config.model_name}.fig6.png"
+    plot_training(history, fig6, f"{config.model_name} (width {width})", best_epoch)
+    extra.append(fig6)
+    if report:
+        from cdmsense.training.evaluate import write_report
+
+        extra += write_report(onnx_path, dataset, split)
+    if config.int8:
+        q = quantize_int8(data_bytes)
+        q_name = f"{config.model_name}-int8"
+        q_metrics = evaluate_predictions(dataset, split, variant, lambda x: ort_predict(q, x))
+        q_sidecar = json.loads(json.dumps(sidecar))
+        q_sidecar["architecture"]["precision"] = "int8 (dynamic, onnxruntime.quantization)"
+        q_sidecar["metrics"] = {**q_metrics, "quantized_from": config.model_name}
+        q_path = write_model(out_dir, q_name, q, q_sidecar)
+        extra.append(q_path)
+        if report:
+            from cdmsense.training.evaluate import write_report
+
+            extra += write_report(q_path, dataset, split)
+    return TrainResult(onnx_path, sidecar, history, module, dataset, split, extra)
+
+
+def train_command(data: Path, out: Path, variant: str = "paper", width: int | None = None,
+                  epochs: int = 60, seed: int = 0, batch_size: int = 64, lr: float = 3e-3,
+                  patience: int = 20, threads: int = 2, name: str | None = None,
+                  int8: bool = False, progress: bool = True) -> int:
+    """``cdmsense train --data PATH --out DIR [--variant paper|fast|full] ...``; exit code."""
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        print(TRAIN_EXTRA_HINT, file=sys.stderr)
+        return 2
+    if variant not in DEFAULT_WIDTH:
+        print(f"unknown variant {variant!r}: paper, fast or full", file=sys.stderr)
+        return 2
+    config = TrainConfig(variant=variant, width=width, epochs=epochs,  # type: ignore[arg-type]
+                         seed=seed, batch_size=batch_size, lr=lr, patience=patience,
+                         threads=threads, name=name, int8=int8)
+    try:
+        result = train_model(data, out, config, progress=progress)
+    except DatasetError as exc:
+        print(f"cdmsense train: {exc}", file=sys.stderr)
+        return 1
+    m = result.sidecar["metrics"]["test"]
+    print(f"wrote {result.onnx_path} (+ {len(result.extra_paths)} files): test mean joint error "
+          f"{m['total_mean_mm']:.3f} mm, R² {m['r2']:.5f}, best epoch "
+          f"{result.sidecar['training']['best_epoch']}")
+    return 0
