@@ -59,6 +59,11 @@ class FrameGrabber:
     def stop(self) -> None:
         self._stop.set()
 
+    def rearm(self) -> None:
+        """Before running again after a stop (the task's supervisor may restart it)."""
+        self._stop.clear()
+        self.state = "starting" if self.state in ("stopped", "ended") else self.state
+
     def run(self) -> None:
         try:
             self._run()

@@ -79,7 +79,7 @@ class CameraTask(Generic[ObsT]):
         self._join_timeout_s = join_timeout_s
         self._latest: tuple[Frame, ObsT] | None = None
         self._published = asyncio.Event()
-        self._processed_at: deque[float] = deque()
+        self._processed_at: deque[float] = deque(maxlen=1024)
         self._processed = 0
         self._flagged = 0
         self._errors = 0
@@ -94,10 +94,7 @@ class CameraTask(Generic[ObsT]):
         return None if self._latest is None else self._latest[1]
 
     def counters(self) -> CameraCounters:
-        now = time.monotonic()
-        times = self._processed_at
-        while times and now - times[0] > self._fps_window_s:
-            times.popleft()
+        times = self._forget_old_times(time.monotonic())
         fps = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
         g = self._grabber
         return CameraCounters(
@@ -191,6 +188,7 @@ class CameraTask(Generic[ObsT]):
                 loop.call_soon_threadsafe(frame_ready.set)
 
         unsubscribe = self._frames.subscribe(wake)
+        self._grabber.rearm()
         thread = threading.Thread(
             target=self._grabber.run, name=f"capture {self.source.description}", daemon=True
         )
@@ -247,9 +245,15 @@ class CameraTask(Generic[ObsT]):
         self._latest = (frame, observation)
         self._processed += 1
         self._flagged += observation.joints_mm is None
-        self._processed_at.append(time.monotonic())
+        self._forget_old_times(now := time.monotonic()).append(now)
         published, self._published = self._published, asyncio.Event()
         published.set()
+
+    def _forget_old_times(self, now: float) -> deque[float]:
+        times = self._processed_at
+        while times and now - times[0] > self._fps_window_s:
+            times.popleft()
+        return times
 
     def _encode(self, image: Image, observation: ObsT) -> bytes:
         annotated = self.analyzer.annotate(image, observation)

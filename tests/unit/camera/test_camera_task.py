@@ -144,3 +144,15 @@ async def test_cancelling_stops_and_joins_the_capture_thread() -> None:
     assert runner.cancelled()
     assert _capture_threads() == []
     assert task.counters().state == "stopped"
+
+
+async def test_the_task_can_be_run_again_after_it_was_stopped() -> None:
+    task = CameraTask(FlakySource(frames_before_loss=10**9), FakeAnalyzer())
+    async with running(task):
+        first = await task.next_observation()
+    async with running(task):
+        async with asyncio.timeout(5.0):
+            second = await task.next_observation(first.frame_seq)
+        assert task.counters().state == "up"
+    assert second.frame_seq > first.frame_seq
+    assert _capture_threads() == []
