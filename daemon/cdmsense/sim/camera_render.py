@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -135,6 +136,24 @@ class RenderedBoard:
     corners_px: FloatArray  # (cols*rows, 2) true projected inner corners, row-major
     rvec: FloatArray
     tvec: FloatArray
+
+
+class CdmShape(Protocol):
+    """Anything that knows the CDM's shape in the tool frame (the twin's world does)."""
+
+    def centerline_mm(self) -> FloatArray: ...
+
+    def joint_positions_mm(self) -> FloatArray: ...
+
+
+def scene_from_shape(shape: CdmShape, base: BasePose | None = None) -> CameraScene:
+    """The camera's view of whatever ``shape`` holds now (e.g. ``TwinCameraSource(lambda:
+    scene_from_shape(world))``)."""
+    return CameraScene(
+        np.asarray(shape.centerline_mm(), dtype=np.float64),
+        np.asarray(shape.joint_positions_mm(), dtype=np.float64),
+        base if base is not None else BasePose(),
+    )
 
 
 def synthetic_c_shape(
