@@ -77,10 +77,14 @@ class FirmwareDriver:
 
 
 async def cancel_and_wait(task: asyncio.Future[Any], msg: str | None = None) -> None:
-    """Cancel a task we own and wait for it, swallowing only the cancellation we caused."""
+    """Cancel a task we own and wait for it, swallowing only the cancellation we caused.
+
+    A task that already ended with an error re-raises it here.
+    """
     if task.done():
-        if not task.cancelled():
-            task.exception()  # retrieve it: an error here surfaces where the task was awaited
+        error = None if task.cancelled() else task.exception()
+        if error is not None:
+            raise error  # the task crashed: never hide it
         return
     task.cancel(msg)
     try:

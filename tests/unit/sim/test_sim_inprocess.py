@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import inspect
 import time
 
 import pytest
@@ -10,7 +11,12 @@ import pytest
 from cdmsense import protocol as p
 from cdmsense.clock import MonotonicClock
 from cdmsense.rig.port import Port, PortClosed, PortOpener
-from cdmsense.sim.inprocess import InProcessPort, TwinPortClosed, running_inprocess_twin
+from cdmsense.sim.inprocess import (
+    InProcessPort,
+    InProcessPortOpener,
+    TwinPortClosed,
+    running_inprocess_twin,
+)
 from cdmsense.sim.params import TwinParams
 
 P = TwinParams()
@@ -31,15 +37,19 @@ async def read_until(port: InProcessPort, want: p.DeviceMessage | type, timeout_
                     return got
 
 
-def test_the_opener_and_port_satisfy_the_rig_protocols() -> None:
-    def accepts(opener: PortOpener, port: Port) -> None: ...
+def test_the_opener_and_port_have_the_rig_protocols_members() -> None:
+    for proto, impl in ((Port, InProcessPort), (PortOpener, InProcessPortOpener)):
+        wanted = {n for n, v in vars(proto).items() if inspect.iscoroutinefunction(v)}
+        assert wanted, proto
+        for name in wanted:
+            assert inspect.iscoroutinefunction(getattr(impl, name)), (impl, name)
+            assert (inspect.signature(getattr(proto, name)).parameters.keys()
+                    == inspect.signature(getattr(impl, name)).parameters.keys())
 
-    async def noop() -> None: ...
 
-    # Structural typing is checked by mypy on this file; at run time the attributes exist.
-    for name in ("read", "write", "close"):
-        assert callable(getattr(InProcessPort, name))
-    assert accepts is not None and noop is not None
+async def test_opener_has_a_description() -> None:
+    async with running_inprocess_twin(P, MonotonicClock()) as twin:
+        assert isinstance(twin.opener.description, str) and twin.opener.description
 
 
 async def test_hello_samples_move_done_sped_up() -> None:
