@@ -534,18 +534,17 @@ def _rectangle_mm(x0: float, x1: float, y0: float, y1: float) -> FloatArray:
 
 
 def _line_kernel(length_px: float, angle_deg: float) -> NDArray[np.float32]:
-    size = 2 * math.ceil(length_px / 2) + 1
-    kernel = np.zeros((size, size), dtype=np.float32)
-    c = size // 2
-    dx = math.cos(math.radians(angle_deg)) * length_px / 2
-    dy = -math.sin(math.radians(angle_deg)) * length_px / 2
-    cv2.line(
-        kernel,
-        (round((c - dx) * 16), round((c - dy) * 16)),
-        (round((c + dx) * 16), round((c + dy) * 16)),
-        1.0,
-        thickness=1,
-        lineType=cv2.LINE_AA,
-        shift=4,
-    )
+    """A linear motion-blur kernel, bilinearly splatted so its centroid is exactly its centre."""
+    size = 2 * math.ceil(length_px / 2) + 3
+    centre = size // 2
+    t = np.linspace(-0.5, 0.5, 64 * max(1, math.ceil(length_px))) * length_px
+    x = centre + t * math.cos(math.radians(angle_deg))
+    y = centre - t * math.sin(math.radians(angle_deg))
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    kernel = np.zeros((size, size), dtype=np.float64)
+    np.add.at(kernel, (y0, x0), (1 - fx) * (1 - fy))
+    np.add.at(kernel, (y0, x0 + 1), fx * (1 - fy))
+    np.add.at(kernel, (y0 + 1, x0), (1 - fx) * fy)
+    np.add.at(kernel, (y0 + 1, x0 + 1), fx * fy)
     return np.asarray(kernel / kernel.sum(), dtype=np.float32)

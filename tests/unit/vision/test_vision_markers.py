@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from cdmsense.sim.camera_render import CameraScene, RenderedFrame
+from cdmsense.sim.camera_render import (
+    CameraRenderer,
+    CameraScene,
+    RenderedFrame,
+    RenderOptions,
+    synthetic_c_shape,
+)
 from cdmsense.vision.config import HsvRange, MarkerDetectionConfig
 from cdmsense.vision.markers import MarkerDetection, MarkerDetector, hsv_mask
 
@@ -72,3 +78,15 @@ def test_a_small_red_speck_is_not_a_marker(bent_frame: tuple[CameraScene, Render
     image = frame.image.copy()
     image[200:205, 1700:1705] = (30, 30, 200)  # 25 px², below min_area_px
     assert len(MarkerDetector().detect(image).red) == 5
+
+
+def test_motion_blur_smears_markers_without_moving_their_centroids() -> None:
+    blurred = CameraRenderer(seed=8, options=RenderOptions(motion_blur_px=12, motion_blur_deg=30))
+    frame = blurred.render(synthetic_c_shape(-35.0))
+    found = MarkerDetector().detect(frame.image)
+    points = MarkerDetection.points(found.red)
+    assert len(points) == 5
+    errors = np.linalg.norm(points[:, None] - frame.joints_px[None], axis=2).min(axis=0)
+    assert errors.max() < 0.1
+    sharp = CameraRenderer(seed=8).render(synthetic_c_shape(-35.0))
+    assert np.abs(frame.image.astype(int) - sharp.image.astype(int)).max() > 40
