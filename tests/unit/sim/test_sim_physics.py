@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from cdmsense.clock import ManualClock
 from cdmsense.sim.cdm import CdmKinematics
 from cdmsense.sim.params import TwinParams
-from cdmsense.sim.rfs import divider_adc, static_resistance_ohm
+from cdmsense.sim.rfs import active_region_mm, divider_adc, static_resistance_ohm
 from cdmsense.sim.world import ActuatorName, TwinWorld
 
 P = TwinParams()
@@ -83,6 +83,14 @@ def test_hysteresis_present_and_larger_at_the_tip() -> None:
     assert width[0] > 0.1
     assert width[4] > 3 * width[0]
     assert np.all(np.diff(width) > 0)
+    # The friction play itself grows toward the tip, not only the accumulated angle.
+    kin = CdmKinematics(P)
+    kin.update(720, 0)
+    loaded = kin.notch_angles_rad
+    kin.update(P.max_steps, 0)
+    kin.update(720, 0)
+    relative = (kin.notch_angles_rad - loaded) / loaded
+    assert relative[-1] > 2 * relative[0] > 0
     # Friction keeps the CDM more bent on the way back, and the loop closes at both ends.
     assert np.all(straighten[1:-1, 4] > bend[1:-1, 4])
     assert np.allclose(straighten[[0, -1]], bend[[0, -1]])
@@ -297,3 +305,16 @@ def test_fast_cumulative_bends_match_the_per_notch_overlap(
     assert neg == pytest.approx(float(np.clip(-per_notch, 0, None).sum()), abs=1e-9)
     assert kin.angle_at_rad(end) == pytest.approx(float(kin.bend_between_rad(0, end).sum()),
                                                   abs=1e-9)
+
+
+def test_active_region_is_the_last_95_mm_before_the_tip_inside_the_cdm() -> None:
+    assert active_region_mm(50.0, P) == (0.0, 50.0)
+    start, end = active_region_mm(P.cdm_length_mm, P)
+    assert end == P.cdm_length_mm
+    assert start == pytest.approx(P.cdm_length_mm - P.rfs_active_length_mm)  # 6.89 mm uncovered
+    assert active_region_mm(-5.0, P) == (0.0, 0.0)  # withdrawn: nothing inside
+    kin = CdmKinematics(P)
+    kin.update(P.max_steps, 0)
+    covered = kin.bend_parts_between_rad(*active_region_mm(P.cdm_length_mm, P))[0]
+    assert covered < np.radians(90.0) - kin.angle_at_rad(start) + 1e-9
+    assert covered == pytest.approx(np.radians(90.0) - kin.angle_at_rad(start))
