@@ -6,6 +6,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from cdmsense.protocol import Sample
 from cdmsense.store.records import (
     FLAG_CAMERA_PREFIX,
@@ -77,23 +79,31 @@ FRAMES_OFF = GroundTruth(None, None, 0, FLAG_FRAMES_OFF)
 
 
 def ground_truth(obs: JointObservation) -> GroundTruth:
-    """Check a camera observation's shape; a malformed one is kept as a flagged row."""
-    joints_raw = obs.joints_mm
-    flag = f"{FLAG_CAMERA_PREFIX}{obs.flag}" if obs.flag else ""
+    """Reduce a camera average to a row's joints and per-joint spreads, flagged as needed.
+
+    A joint's spread is the root of the sum of its x and y variances. Fewer good frames than
+    requested keeps the average and flags the row; none good leaves the row without joints.
+    """
+    flag = ""
+    if obs.count < obs.requested:
+        why = ",".join(obs.flag_reasons) or "timeout"
+        flag = f"{FLAG_CAMERA_PREFIX}{obs.count}/{obs.requested} good frames ({why})"
     joints: tuple[tuple[float, float], ...] | None = None
-    if joints_raw is not None:
-        pairs = [tuple(float(v) for v in xy) for xy in joints_raw]
-        if len(pairs) == JOINTS and all(len(xy) == 2 for xy in pairs):
-            joints = tuple((xy[0], xy[1]) for xy in pairs)
-        else:
-            flag = flag or f"{FLAG_CAMERA_PREFIX}malformed"
     spread: tuple[float, ...] | None = None
-    if obs.spread_mm is not None and joints is not None:
-        values = tuple(float(v) for v in obs.spread_mm)
-        spread = values if len(values) == JOINTS else None
+    raw = obs.joints_mm
+    if raw is not None and obs.count > 0:
+        arr = np.asarray(raw, dtype=np.float64)
+        if arr.shape == (JOINTS, 2) and bool(np.isfinite(arr).all()):
+            joints = tuple((float(x), float(y)) for x, y in arr)
+            std = obs.std_mm
+            if std is not None and np.shape(std) == (JOINTS, 2):
+                sd = np.sqrt(np.sum(np.square(np.asarray(std, dtype=np.float64)), axis=1))
+                spread = tuple(float(v) for v in sd)
+        else:
+            flag = f"{FLAG_CAMERA_PREFIX}malformed joints {arr.shape}"
     if joints is None and not flag:
-        flag = f"{FLAG_CAMERA_PREFIX}no joints"
-    return GroundTruth(joints, spread, int(obs.n_frames), flag)
+        flag = f"{FLAG_CAMERA_PREFIX}no good frame"
+    return GroundTruth(joints, spread, int(obs.count), flag)
 
 
 def build_row(

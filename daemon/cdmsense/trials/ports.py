@@ -6,8 +6,10 @@ The runner imports no device class: the serial :class:`~cdmsense.rig.link.RigLin
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
 
 from cdmsense.protocol import Actuator, Hello, Sample
 
@@ -57,23 +59,30 @@ class TrialRig(Linked, Movable, Slidable, Readable, Protocol):
 
 
 class JointObservation(Protocol):
-    """What a camera returns for a step: averaged joints or the reason it has none.
+    """What a camera returns for a step (``cdmsense.camera.averaging.JointsAverage`` fits).
 
-    ``joints_mm`` is (5, 2) in the tool frame (rows joint 1..5, columns x, y) or ``None``;
-    ``spread_mm`` one spread per joint; ``flag`` empty when the frames were all good.
+    ``joints_mm`` and ``std_mm`` are (5, 2) in the tool frame (rows joint 1..5, columns x, y),
+    or ``None`` when no frame was good; ``count`` good frames of ``requested`` were averaged;
+    ``flagged`` frames were seen but flagged, ``flag_reasons`` says why.
     """
 
     @property
-    def joints_mm(self) -> Sequence[Sequence[float]] | None: ...
+    def joints_mm(self) -> NDArray[np.float64] | None: ...
 
     @property
-    def spread_mm(self) -> Sequence[float] | None: ...
+    def std_mm(self) -> NDArray[np.float64] | None: ...
 
     @property
-    def n_frames(self) -> int: ...
+    def count(self) -> int: ...
 
     @property
-    def flag(self) -> str: ...
+    def requested(self) -> int: ...
+
+    @property
+    def flagged(self) -> int: ...
+
+    @property
+    def flag_reasons(self) -> tuple[str, ...]: ...
 
 
 class GroundTruthSource(Protocol):
