@@ -33,7 +33,8 @@ def cycle(kin: CdmKinematics, actuator: ActuatorName = "A") -> tuple[np.ndarray,
 
 def hysteresis_width_deg(params: TwinParams) -> np.ndarray:
     bend, straighten = cycle(CdmKinematics(params))
-    return np.max(np.abs(straighten - bend), axis=0)
+    width: np.ndarray = np.max(np.abs(straighten - bend), axis=0)
+    return width
 
 
 def world_at(params: TwinParams = P) -> tuple[TwinWorld, ManualClock]:
@@ -259,7 +260,7 @@ def test_actuator_moves_at_finite_speed() -> None:
 def run_script(seed: int) -> list[tuple[float, ...]]:
     world, clock = world_at(dataclasses.replace(P, seed=seed))
     world.move_rack_by_hand("B", P.section_depth_counts(4))
-    rows = []
+    rows: list[tuple[float, ...]] = []
     for target in (300, 900, 1440, 700, 0):
         world.move_actuator("A", target)
         for _ in range(10):
