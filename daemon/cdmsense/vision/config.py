@@ -69,6 +69,9 @@ class MarkerDetectionConfig(BaseModel):
     weight_saturation_min: int = Field(default=20, ge=0, le=254)
     weight_saturation_max: int = Field(default=200, ge=1, le=255)
     weight_dilate_px: int = Field(default=2, ge=0, le=8)
+    weight_hue_margin: int = Field(
+        default=12, ge=0, le=60, description="hue units beyond the colour's range still weighted"
+    )
     min_joint_spacing_mm: float = Field(default=8.0, ge=0)
     max_joint_spacing_mm: float = Field(default=32.0, gt=0)
 

@@ -107,8 +107,9 @@ class MarkerDetector:
         height, width = image.shape[:2]
         whole = _Box(0, 0, width, height)
         hsv = _hsv(image)
-        red = self._blobs(hsv, hsv_mask(hsv, self.config.red), whole, (width, height))
-        blue = self._blobs(hsv, hsv_mask(hsv, self.config.blue), whole, (width, height))
+        size = (width, height)
+        red = self._blobs(hsv, hsv_mask(hsv, self.config.red), whole, size, self.config.red)
+        blue = self._blobs(hsv, hsv_mask(hsv, self.config.blue), whole, size, self.config.blue)
         return MarkerDetection(red=tuple(red), blue=tuple(blue))
 
     # ------------------------------------------------------------------ internals
@@ -141,7 +142,7 @@ class MarkerDetector:
         else:
             hsv = _hsv(image[box.y0 : box.y1, box.x0 : box.x1])
             mask = hsv_mask(hsv, colour)
-        return self._blobs(hsv, mask, box, (width, height))
+        return self._blobs(hsv, mask, box, (width, height), colour)
 
     def _grow_if_cut(self, mask: Mask, box: _Box, width: int, height: int) -> _Box | None:
         """A bigger box when a blob reaches an inner edge of this one (the coarse box was short)."""
@@ -160,7 +161,12 @@ class MarkerDetector:
         )
 
     def _blobs(
-        self, hsv: NDArray[np.uint8], mask: Mask, box: _Box, size: tuple[int, int]
+        self,
+        hsv: NDArray[np.uint8],
+        mask: Mask,
+        box: _Box,
+        size: tuple[int, int],
+        colour: HsvRange,
     ) -> list[Blob]:
         cfg = self.config
         if self._open_kernel is not None:
@@ -174,7 +180,7 @@ class MarkerDetector:
             perimeter = float(cv2.arcLength(contour, True))
             if 4.0 * math.pi * area / (perimeter * perimeter) < cfg.min_circularity:
                 continue
-            x, y = self._centroid(hsv, np.asarray(contour, dtype=np.int32))
+            x, y = self._centroid(hsv, np.asarray(contour, dtype=np.int32), colour)
             bx, by, bw, bh = cv2.boundingRect(contour)
             touches = (
                 box.x0 + bx == 0
@@ -185,12 +191,15 @@ class MarkerDetector:
             blobs.append(Blob(x + box.x0, y + box.y0, area, touches))
         return blobs
 
-    def _centroid(self, hsv: NDArray[np.uint8], contour: NDArray[np.int32]) -> tuple[float, float]:
+    def _centroid(
+        self, hsv: NDArray[np.uint8], contour: NDArray[np.int32], colour: HsvRange
+    ) -> tuple[float, float]:
         if self.config.centroid == "contour":
             m = cv2.moments(contour)
             return m["m10"] / m["m00"], m["m01"] / m["m00"]
         # Saturation does not change with the light's brightness and is nearly linear in how much
         # of a pixel the marker covers, so weighting by it counts edge pixels by their coverage.
+        # Only pixels of (about) the marker's hue count: the green background is saturated too.
         cfg = self.config
         pad = cfg.weight_dilate_px + 1
         bx, by, bw, bh = cv2.boundingRect(contour)
@@ -203,12 +212,23 @@ class MarkerDetector:
         saturation = hsv[y0:y1, x0:x1, 1].astype(np.float32)
         lo, hi = cfg.weight_saturation_min, cfg.weight_saturation_max
         weight = np.clip((saturation - lo) * np.float32(1.0 / (hi - lo)), 0.0, 1.0)
-        weight[region == 0] = 0.0
+        hue_ok = hsv_mask(hsv[y0:y1, x0:x1], _hue_only(colour, cfg.weight_hue_margin))
+        weight[(region == 0) | (hue_ok == 0)] = 0.0
         m = cv2.moments(weight)
         if m["m00"] <= 0:
             m = cv2.moments(contour)
             return m["m10"] / m["m00"], m["m01"] / m["m00"]
         return m["m10"] / m["m00"] + x0, m["m01"] / m["m00"] + y0
+
+
+def _hue_only(colour: HsvRange, margin: int) -> HsvRange:
+    """The colour's hue range widened by ``margin``, any saturation and value."""
+    return HsvRange(
+        hue_min=(colour.hue_min - margin) % 180,
+        hue_max=(colour.hue_max + margin) % 180,
+        saturation_min=0,
+        value_min=0,
+    )
 
 
 def _hsv(bgr: NDArray[np.uint8]) -> NDArray[np.uint8]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -90,3 +91,19 @@ def test_motion_blur_smears_markers_without_moving_their_centroids() -> None:
     assert errors.max() < 0.1
     sharp = CameraRenderer(seed=8).render(synthetic_c_shape(-35.0))
     assert np.abs(frame.image.astype(int) - sharp.image.astype(int)).max() > 40
+
+
+def test_weighted_centroid_ignores_the_saturated_green_beside_a_marker() -> None:
+    # A red disc on the border between the green background and the grey body, drawn at 8x and
+    # area-averaged down, so its centroid is exactly known.
+    scale, centre = 8, np.array([100.37, 80.61])
+    ys, xs = np.mgrid[0 : 160 * scale, 0 : 200 * scale]
+    xs_px, ys_px = (xs + 0.5) / scale - 0.5, (ys + 0.5) / scale - 0.5
+    big = np.empty((160 * scale, 200 * scale, 3), np.float32)
+    big[:] = (72, 158, 64)
+    big[xs_px > centre[0]] = (214, 220, 222)
+    big[np.hypot(xs_px - centre[0], ys_px - centre[1]) <= 18.0] = (38, 34, 196)
+    image = np.asarray(cv2.resize(big, (200, 160), interpolation=cv2.INTER_AREA).round(), np.uint8)
+    found = MarkerDetector(MarkerDetectionConfig(downscale=1)).detect(image)
+    assert len(found.red) == 1
+    assert np.hypot(found.red[0].x_px - centre[0], found.red[0].y_px - centre[1]) < 0.05
