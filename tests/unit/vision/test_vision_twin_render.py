@@ -85,7 +85,7 @@ def test_rendered_marker_centroid_is_the_projected_centre_without_noise() -> Non
         alpha = np.clip(((with_marker - black) @ marker) / (marker @ marker), 0, 1)
         ys, xs = np.mgrid[window]
         centroid = np.array([(alpha * xs).sum(), (alpha * ys).sum()]) / alpha.sum()
-        assert np.hypot(*(centroid - joint_px)) < 0.02
+        assert np.hypot(*(centroid - joint_px)) < 0.005  # 8-bit rounding is all that is left
 
 
 def test_checkerboard_corners_are_where_the_renderer_says(renderer: CameraRenderer) -> None:
