@@ -28,6 +28,26 @@ void save_reset_cause() {
   MCUSR = 0;
 }
 
+// The actuator positions, kept in RAM that no start-up code clears, so that an external reset
+// (the host opening the port toggles DTR) does not forget where the tendons are. Power-on and
+// brown-out resets, and a copy whose check does not match (the bootloader may use that RAM),
+// start from 0.
+struct Kept {
+  uint16_t magic;
+  int16_t pos[2];
+  uint16_t check;
+};
+Kept kept __attribute__((section(".noinit")));
+constexpr uint16_t kKeptMagic = 0xC3D5;
+
+uint16_t kept_check() { return link::crc16(reinterpret_cast<const char *>(&kept), 6); }
+
+void keep_position(uint8_t axis, int16_t pos) {
+  kept.magic = kKeptMagic;
+  kept.pos[axis] = pos;
+  kept.check = kept_check();
+}
+
 // --- actuators -----------------------------------------------------------------------------------
 
 #if CDM_DRIVER == CDM_DRIVER_STEPDIR
@@ -175,6 +195,7 @@ void stop_all(uint8_t why) {
 void step_axis(Axis &a, int8_t dir, uint32_t now) {
   a.driver->step(dir);
   a.pos = (int16_t)(a.pos + dir);
+  keep_position(a.name == 'A' ? 0 : 1, a.pos);
   a.next_us += kStepIntervalUs;
   if ((int32_t)(now - a.next_us) > (int32_t)kStepIntervalUs) a.next_us = now + kStepIntervalUs;
 }
@@ -207,6 +228,7 @@ void service_axis(Axis &a, uint32_t now) {
     const uint32_t interval = 1000000UL / (uint32_t)(a.jog_hz > 0 ? a.jog_hz : -a.jog_hz);
     a.driver->step(dir);
     a.pos = (int16_t)(a.pos + dir);
+    keep_position(a.name == 'A' ? 0 : 1, a.pos);
     a.next_us = now + interval;
   }
 }
@@ -432,7 +454,26 @@ void handle(char *body) {
 
 }  // namespace
 
+// Restores the positions kept through a reset; true if they were.
+bool restore_positions() {
+  const bool cold = (reset_cause & (_BV(PORF) | _BV(BORF))) != 0;
+  const bool valid = kept.magic == kKeptMagic && kept.check == kept_check() &&
+                     kept.pos[0] >= CDM_MIN_STEPS && kept.pos[0] <= CDM_MAX_STEPS &&
+                     kept.pos[1] >= CDM_MIN_STEPS && kept.pos[1] <= CDM_MAX_STEPS;
+  if (cold || !valid) {
+    keep_position(0, 0);
+    keep_position(1, 0);
+    return false;
+  }
+  for (uint8_t i = 0; i < 2; ++i) {
+    axes[i].pos = kept.pos[i];
+    axes[i].target = kept.pos[i];
+  }
+  return true;
+}
+
 void rig_setup() {
+  const bool restored = restore_positions();
   pinMode(CDM_PIN_STATUS_LED, OUTPUT);
 #if CDM_ESTOP_INPUT
   pinMode(CDM_PIN_ESTOP, INPUT_PULLUP);
@@ -451,7 +492,10 @@ void rig_setup() {
                       : (reset_cause & _BV(EXTRF)) ? "EXT"
                       : (reset_cause & _BV(PORF))  ? "POR"
                                                    : "NONE";
-  send_event("RESET", cause);
+  char detail[12];
+  strcpy(detail, cause);
+  if (restored) strcat(detail, "_KEPT");  // ma, mb carry on from before the reset
+  send_event("RESET", detail);
   if (!ok) send_event("LIMIT", "DRIVER");  // the motor shield did not answer on I2C
   next_sample_us = micros() + sample_period_us;
 }

@@ -359,13 +359,22 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	}
 }
 
+/* The shield keeps its registers through a reset of the Mega, and the firmware initialises it
+ * again at boot: starting the phase tracking afresh is all a reset needs. */
+static void pca_power_on(void)
+{
+	pca.selected = 0;
+	pca.have_pointer = 0;
+	pca.phase[0] = pca.phase[1] = -1;
+}
+
 static void pca_init(void)
 {
 	memset(&pca, 0, sizeof(pca));
 	pca.reg[0] = 0x11; /* MODE1 after power-up: SLEEP | ALLCALL */
 	for (int ch = 0; ch < 16; ch++)
 		pca.reg[6 + 4 * ch + 3] = 0x10; /* all outputs full off */
-	pca.phase[0] = pca.phase[1] = -1;
+	pca_power_on();
 	pca.twi_in = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT);
 	avr_irq_t *twi_out = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT);
 	if (!pca.twi_in || !twi_out)
@@ -441,6 +450,29 @@ static void apply_inputs(void)
 		encoder_drive(&enc[i]);
 }
 
+static void start_timers(void)
+{
+	avr_cycle_timer_register(avr, edge_cycles, encoder_tick, NULL);
+	if (tick_cycles)
+		avr_cycle_timer_register(avr, tick_cycles, tick, NULL);
+}
+
+static void pca_power_on(void);
+
+/* The reset button: the MCU restarts, the outside world (inputs, shield) stays as it is. */
+static void reset_board(void)
+{
+	avr_reset(avr); /* also clears every cycle timer */
+	start_timers();
+	pca_power_on();
+	for (int i = 0; i < n_driven; i++)
+		avr_raise_irq(driven[i].irq, (uint32_t)driven[i].level);
+	for (int ch = 0; ch < 16; ch++)
+		if (adc_set[ch])
+			avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + ch),
+				      adc_mv[ch]);
+}
+
 /* --- control channel -------------------------------------------------------------------------- */
 
 static void control_line(char *line)
@@ -487,8 +519,7 @@ static void control_line(char *line)
 	} else if (!strcmp(word, "tap") && n >= 2) {
 		tap_on = atoi(arg1) != 0;
 	} else if (!strcmp(word, "reset")) {
-		avr_reset(avr);
-		apply_inputs();
+		reset_board();
 	} else if (!strcmp(word, "sync")) {
 		if (awaiting_sync > 0)
 			awaiting_sync--;
@@ -645,10 +676,8 @@ int main(int argc, char **argv)
 	apply_inputs();
 	drive_pin(SIL_ESTOP, 0); /* e-stop contact closed */
 	edge_cycles = F_CPU_HZ / (unsigned long)edge_hz;
-	avr_cycle_timer_register(avr, edge_cycles, encoder_tick, NULL);
 	tick_cycles = (avr_cycle_count_t)tick_us * (F_CPU_HZ / 1000000UL);
-	if (tick_cycles)
-		avr_cycle_timer_register(avr, tick_cycles, tick, NULL);
+	start_timers();
 
 	pty_open();
 	fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);

@@ -105,6 +105,7 @@ def test_move_makes_step_pulses_then_done(sil_rig: SilRig, host: HostLink) -> No
     assert sil_rig.physics.steps == {"A": 100, "B": 30}  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow
 def test_encoder_counts_match_the_twin_exactly(sil_rig: SilRig, host: HostLink) -> None:
     world = sil_rig.physics.world  # type: ignore[attr-defined]
     world.move_rack_by_hand("L", 1500)  # the operator slides the sensors in by hand
@@ -127,6 +128,7 @@ def test_encoder_counts_match_the_twin_exactly(sil_rig: SilRig, host: HostLink) 
     assert sil_rig.peek("g_encoder_errors", 2) == b"\x00\x00"
 
 
+@pytest.mark.slow
 def test_rfs_readings_follow_the_twin(sil_rig: SilRig, host: HostLink) -> None:
     world = sil_rig.physics.world  # type: ignore[attr-defined]
     world.move_rack_by_hand("B", world.params.section_depth_counts(5))  # sensors at the tip
@@ -181,6 +183,7 @@ def test_watchdog_trips_when_the_host_goes_silent(sil_rig: SilRig, host: HostLin
     assert not host.latest_sample().watchdog_tripped
 
 
+@pytest.mark.slow
 def test_pings_keep_the_watchdog_quiet(sil_rig: SilRig, host: HostLink) -> None:
     t0 = sil_rig.sim_time_s
     while sil_rig.sim_time_s < t0 + 2.6:
@@ -331,3 +334,19 @@ def test_500_hz_overflows_the_line_and_shows_as_seq_gaps(sil_rig: SilRig, host: 
     # Every gap inside the window was counted (drops at its edges fall outside it).
     assert 0 <= sil_rig.link_stats()["tx_dropped"] - (generated - len(seqs)) <= 2
     assert not [e for e in host.errors if e.kind == "crc"]
+
+
+def test_a_reset_keeps_the_actuator_positions(sil_rig: SilRig, host: HostLink) -> None:
+    """Opening the port resets a Mega (DTR): the tendons stay where they are, and so does ma."""
+    assert host.request(proto.Move(131, "A", 60)).ok
+    host.wait_for(is_done(131), 5.0)
+    mark = len(host.messages)
+    sil_rig.command("reset")
+    host.wait_for(lambda m: isinstance(m, proto.Hello), 5.0, "HELLO after reset", since=mark)
+    evt = host.wait_for(lambda m: isinstance(m, proto.Event), 5.0, "EVT RESET", since=mark)
+    assert evt == proto.Event("RESET", "NONE_KEPT")  # simavr's reset sets no MCUSR flag
+    sample = host.latest_sample()
+    assert (sample.seq < 5, sample.ma, sample.mb) == (True, 60, 0)
+    assert host.request(proto.Move(132, "A", 0)).ok
+    host.wait_for(is_done(132), 5.0)
+    assert sil_rig.steps()["A"] == 0
