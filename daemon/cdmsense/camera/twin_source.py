@@ -10,7 +10,12 @@ from cdmsense.sim.camera_render import CameraRenderer, CameraScene
 
 
 class TwinCameraSource:
-    """Each ``read`` asks ``scene()`` for the current scene and renders it, at ``fps``."""
+    """Each ``read`` asks ``scene()`` for the current scene and renders it, at ``fps``.
+
+    ``scene`` is called from the capture thread: it should return a consistent snapshot (for
+    example a :class:`CameraScene` the world replaces whole after each physics step), not read
+    arrays the event loop is changing.
+    """
 
     def __init__(
         self,
