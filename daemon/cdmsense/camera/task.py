@@ -199,15 +199,17 @@ class CameraTask(Generic[ObsT]):
         finally:
             unsubscribe()
             self._grabber.stop()
-            await asyncio.to_thread(thread.join, self._join_timeout_s)
-            if thread.is_alive():
-                log.error(
-                    "camera %s: capture thread still blocked after %.1f s",
-                    self.source.description,
-                    self._join_timeout_s,
-                )
-            executor.shutdown(wait=False)
-            self._running = False
+            try:
+                await asyncio.to_thread(thread.join, self._join_timeout_s)
+                if thread.is_alive():
+                    log.error(
+                        "camera %s: capture thread still blocked after %.1f s",
+                        self.source.description,
+                        self._join_timeout_s,
+                    )
+            finally:  # even if the supervisor cancels the wait itself
+                executor.shutdown(wait=False)
+                self._running = False
 
     async def _analyse_frames(
         self, frame_ready: asyncio.Event, executor: ThreadPoolExecutor
