@@ -45,9 +45,15 @@ class ShapeClient:
     queue: int
     max_hz: float | None
     nodelay: bool
+    sub: Subscription[ShapeFrame]
     connected_at: float = field(default_factory=time.time)
     sent: int = 0
-    skipped: int = 0
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready; ``skipped`` counts frames replaced by newer ones before they were sent."""
+        return {"id": self.id, "peer": self.peer, "queue": self.queue, "max_hz": self.max_hz,
+                "nodelay": self.nodelay, "connected_at": self.connected_at, "sent": self.sent,
+                "skipped": self.sub.dropped, "pending": self.sub.pending()}
 
 
 class ShapeHub:
@@ -74,7 +80,7 @@ def router() -> APIRouter:
         latest = hub.stream.latest
         return {
             "stream": hub.stream.status(),
-            "clients": [vars(c) for c in hub.clients.values()],
+            "clients": [c.report() for c in hub.clients.values()],
             "latest": None if latest is None else latest.wire,
         }
 
@@ -92,10 +98,10 @@ def router() -> APIRouter:
                                   reason="shape stream not running")
             return
         peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
-        client = ShapeClient(hub.new_id(), peer, queue, max_hz, set_nodelay(websocket))
-        hub.clients[client.id] = client
         sub = hub.stream.subscribe(maxsize=queue)
-        sender = asyncio.create_task(_send_frames(websocket, sub, client),
+        client = ShapeClient(hub.new_id(), peer, queue, max_hz, set_nodelay(websocket), sub)
+        hub.clients[client.id] = client
+        sender = asyncio.create_task(_send_frames(websocket, client),
                                      name=f"ws-shape-{client.id}-send")
         receiver = asyncio.create_task(_drain_client(websocket),
                                        name=f"ws-shape-{client.id}-recv")
@@ -108,25 +114,23 @@ def router() -> APIRouter:
                 with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect,
                                          RuntimeError, ConnectionError):
                     await task
-            client.skipped = sub.dropped
             sub.close()
             hub.clients.pop(client.id, None)
 
     return api
 
 
-async def _send_frames(websocket: WebSocket, sub: Subscription[ShapeFrame],
-                       client: ShapeClient) -> None:
+async def _send_frames(websocket: WebSocket, client: ShapeClient) -> None:
     interval_s = 0.0 if client.max_hz is None else 1.0 / client.max_hz
     next_at = 0.0
     send = websocket.send
+    sub = client.sub
     try:
         while True:
             frame = await sub.get()
             await send({"type": "websocket.send", "text": frame.text})
             client.sent += 1
             if interval_s:
-                client.skipped = sub.dropped
                 now = time.monotonic()
                 next_at = max(next_at + interval_s, now)
                 if next_at > now:

@@ -111,6 +111,10 @@ class ShapeStream:
                 received = time.perf_counter()
                 try:
                     await self._handle(sample, received)
+                    if self.frames.subscriber_count:
+                        # Samples come in bursts (several lines per read): let every client's
+                        # sender take this frame before the next one replaces it in its queue.
+                        await asyncio.sleep(0)
                 except asyncio.CancelledError:
                     raise
                 except Exception:  # one bad sample must not end the stream
