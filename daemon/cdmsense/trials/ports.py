@@ -54,7 +54,29 @@ class Readable(Protocol):
     def subscribe_samples(self, maxsize: int = 1024) -> SampleStream: ...
 
 
-class TrialRig(Linked, Movable, Slidable, Readable, Protocol):
+class LinkEventLike(Protocol):
+    """A link or device event (``kind`` "device_event" with ``detail`` "ESTOP host", ...)."""
+
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def detail(self) -> str: ...
+
+
+class LinkEventStream(Protocol):
+    async def get(self) -> LinkEventLike: ...
+
+    def close(self) -> None: ...
+
+
+class Watchable(Protocol):
+    """Events from the link: an e-stop pressed anywhere must end the trial."""
+
+    def subscribe_events(self, maxsize: int = 256) -> LinkEventStream: ...
+
+
+class TrialRig(Linked, Movable, Slidable, Readable, Watchable, Protocol):
     """Everything a trial does with the rig."""
 
 

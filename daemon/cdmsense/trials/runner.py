@@ -110,6 +110,7 @@ class TrialControl:
         self.cancel_request: tuple[Event, str] | None = None
         self.task: asyncio.Task[None] | None = None
         self.activity = "starting"
+        self.cleaning = False  # once cleanup has begun, nothing may cancel it
 
     def request_pause(self) -> None:
         self.pause_requested = True
@@ -121,7 +122,7 @@ class TrialControl:
 
     def cancel(self, event: Event, reason: str) -> None:
         """End the trial now with ``event`` (abort or interrupt); the first request wins."""
-        if self.cancel_request is None:
+        if self.cancel_request is None and not self.cleaning:
             self.cancel_request = (event, reason)
             if self.task is not None and not self.task.done():
                 self.task.cancel(reason)
@@ -205,6 +206,8 @@ class TrialRunner:
         self._transition(trial.id, "start", "")
         end: Event = "interrupt"
         reason = "the trial task was cancelled"
+        watcher = asyncio.create_task(self._watch_estop(control),
+                                      name=f"trial-{trial.id}-estop-watch")
         try:
             try:
                 await self._execute(run)
@@ -226,6 +229,10 @@ class TrialRunner:
                 log.exception("trial %d: unexpected error", trial.id)
                 end, reason = "fail", f"internal error: {exc!r}"
         finally:
+            control.cleaning = True
+            watcher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await watcher
             control.activity = "returning the actuators to 0"
             problems = await self._return_to_zero(run)
             if problems:
@@ -233,6 +240,19 @@ class TrialRunner:
             control.activity = "ended"
             self._transition(trial.id, end, reason)
             log.info("trial %d ended: %s (%s)", trial.id, end, reason)
+
+    async def _watch_estop(self, control: TrialControl) -> None:
+        """An e-stop pressed anywhere (REST, dashboard, a button) aborts the trial."""
+        events = self.rig.subscribe_events(64)
+        try:
+            while True:
+                event = await events.get()
+                if event.kind == "device_event" and event.detail.startswith("ESTOP"):
+                    control.cancel("abort", f"e-stop ({event.detail}) during "
+                                            f"{control.activity}")
+                    return
+        finally:
+            events.close()
 
     async def _execute(self, run: _Run) -> None:
         control = run.control

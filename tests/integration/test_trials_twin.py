@@ -1,0 +1,353 @@
+"""Trials and campaigns on the digital twin, through the real RigLink, sped up.
+
+The twin runs in-process (the in-process port) on a ``MonotonicClock(scale)``; the runner gets
+the same clock, so settle times and the firmware's motion run faster than real time together.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import zipfile
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cdmsense.bus import Hub
+from cdmsense.clock import MonotonicClock
+from cdmsense.rig.link import LinkTiming, RigLink
+from cdmsense.rig.port import PortClosed
+from cdmsense.sim.inprocess import InProcessTwin, running_inprocess_twin
+from cdmsense.sim.params import TwinParams
+from cdmsense.store import Store, to_csv
+from cdmsense.trials import CampaignSpec, RunnerConfig, TrialManager, TrialSpec
+
+SCALE = 100.0
+SMALL: dict[str, Any] = {"max_steps": 200, "increment": 10, "settle_s": 0.1,
+                         "samples_per_step": 3, "frames_per_step": 0,
+                         "direction": "positive"}  # 41 rows
+
+
+def link_timing(scale: float) -> LinkTiming:
+    # The twin's 2 s watchdog runs on the sped-up clock: the heartbeat must keep up with it.
+    return LinkTiming(hello_timeout_s=2.0, hello_retry_s=0.1, ack_timeout_s=1.0,
+                      ping_interval_s=min(0.5, 0.5 / scale), stale_after_s=2.0,
+                      backoff_initial_s=0.02, backoff_max_s=0.1)
+
+
+@dataclass
+class Bench:
+    twin: InProcessTwin
+    link: RigLink
+    clock: MonotonicClock
+    store: Store
+    hub: Hub
+    manager: TrialManager
+
+
+@contextlib.asynccontextmanager
+async def bench(tmp_path: Path, *, scale: float = SCALE, params: TwinParams | None = None,
+                config: RunnerConfig | None = None, camera: Any = None
+                ) -> AsyncIterator[Bench]:
+    clock = MonotonicClock(scale)
+    async with running_inprocess_twin(params or TwinParams(seed=3), clock,
+                                      closed_error=PortClosed) as twin:
+        link = RigLink(twin.opener, link_timing(scale))
+        link_task = asyncio.create_task(link.run(), name="rig-link")
+        store = Store.open(tmp_path)
+        hub = Hub()
+        manager = TrialManager(store, link, hub=hub, clock=clock, camera=camera,
+                               config=config or RunnerConfig(link_backoff_s=0.02))
+        try:
+            await link.wait_connected(5.0)
+            await manager.start()
+            yield Bench(twin, link, clock, store, hub, manager)
+        finally:
+            await manager.stop()
+            link_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await link_task
+            store.close()
+
+
+async def wait_rows(b: Bench, trial_id: int, n: int, timeout_s: float = 20.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while b.store.row_count(trial_id) < n:
+            await asyncio.sleep(0.005)
+
+
+async def wait_state(b: Bench, trial_id: int, state: str, timeout_s: float = 20.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while b.manager.trial(trial_id).state != state:
+            await asyncio.sleep(0.005)
+
+
+def assert_contiguous(b: Bench, trial_id: int, spec: TrialSpec) -> None:
+    from cdmsense.trials import step_plan
+
+    rows = b.store.rows(trial_id)
+    plan = step_plan(spec)
+    assert [r.index for r in rows] == list(range(len(plan)))
+    assert [r.commanded_steps for r in rows] == [s.target_steps for s in plan]
+    assert [r.direction for r in rows] == [s.direction for s in plan]
+
+
+@pytest.mark.slow
+async def test_a_whole_default_trial_gives_578_rows_and_a_14_column_paper_csv(
+        tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        spec = TrialSpec(section=2)  # the defaults: both directions, 0..1440 by 10
+        record = b.manager.submit(spec)
+        done = await b.manager.wait_trial(record.id, timeout_s=60)
+        assert done.state == "completed", done.reason
+        rows = b.store.rows(record.id)
+        assert len(rows) == 578
+        for direction in ("positive", "negative"):
+            steps = [r.commanded_steps for r in rows if r.direction == direction]
+            assert len(steps) == 289
+            assert steps == [*range(0, 1441, 10), *range(1430, -1, -10)]
+        assert_contiguous(b, record.id, spec)
+        assert all(r.n_samples == 10 and "no_camera" in r.flags for r in rows)
+        # the bend toward A raises R_L or R_R; the encoders read the section's depth in mm
+        assert abs(rows[0].e_l_mm - b.manager.config.section_depths_mm[1]) < 0.5
+        assert b.twin.world.actuator_steps() == (0, 0)
+        lines = list(csv.reader(io.StringIO(to_csv(rows, "paper"))))
+        assert len(lines) == 579 and {len(line) for line in lines} == {14}
+
+
+async def test_pause_takes_effect_at_a_step_boundary_and_resume_continues(
+        tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        events = b.hub.subscribe(4096)
+        spec = TrialSpec(section=1, **SMALL)
+        record = b.manager.submit(spec)
+        await wait_rows(b, record.id, 5)
+        b.manager.pause(record.id)
+        await wait_state(b, record.id, "paused")
+        held = b.store.row_count(record.id)
+        await asyncio.sleep(0.2)
+        assert b.store.row_count(record.id) == held
+        status = b.manager.trial_status(record.id)
+        assert status["reason"] == "paused by request"
+        assert status["progress"] == {"done": held, "total": 41}
+        b.manager.resume(record.id)
+        done = await b.manager.wait_trial(record.id, timeout_s=30)
+        assert done.state == "completed"
+        assert_contiguous(b, record.id, spec)
+        topics = []
+        while events.pending():
+            topics.append(events.get_nowait()["topic"])
+        events.close()
+        assert {"trial.state", "trial.progress", "trial.row"} <= set(topics)
+
+
+async def test_abort_returns_the_actuators_to_zero(tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        record = b.manager.submit(TrialSpec(section=1, **SMALL))
+        await wait_rows(b, record.id, 8)
+        b.manager.abort(record.id)
+        done = await b.manager.wait_trial(record.id, timeout_s=20)
+        assert done.state == "aborted" and done.reason == "aborted by request"
+        assert b.twin.world.actuator_steps() == (0, 0)
+        with pytest.raises(Exception, match="cannot resume"):
+            b.manager.resume(record.id)
+
+
+async def test_an_estop_aborts_and_returns_to_zero(tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        record = b.manager.submit(TrialSpec(section=1, **SMALL))
+        await wait_rows(b, record.id, 8)
+        await b.link.stop()
+        done = await b.manager.wait_trial(record.id, timeout_s=20)
+        assert done.state == "aborted" and "e-stop" in done.reason
+        assert b.twin.world.actuator_steps() == (0, 0)
+
+
+async def test_a_pulled_cable_pauses_and_resumes_with_no_duplicate_or_missing_row(
+        tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        states: list[tuple[str, str]] = []
+        events = b.hub.subscribe(4096)
+        spec = TrialSpec(section=3, **{**SMALL, "max_steps": 300})
+        record = b.manager.submit(spec)
+        await wait_rows(b, record.id, 10)
+        b.twin.opener.unplug()
+        await wait_state(b, record.id, "paused")
+        assert "link lost" in b.manager.trial(record.id).reason
+        await asyncio.sleep(0.3)
+        b.twin.opener.replug()
+        done = await b.manager.wait_trial(record.id, timeout_s=30)
+        assert done.state == "completed", done.reason
+        assert_contiguous(b, record.id, spec)
+        while events.pending():
+            e = events.get_nowait()
+            if e["topic"] == "trial.state":
+                states.append((e["state"], e["event"]))
+        events.close()
+        assert ("paused", "link_lost") in states and ("running", "resume") in states
+
+
+async def test_a_done_that_never_comes_fails_after_retries(tmp_path: Path) -> None:
+    # Real time: a 10-step move takes 25 ms, far beyond the 2 ms this runner waits for DONE.
+    config = RunnerConfig(move_timeout_s=0.002, move_retries=2, link_backoff_s=0.02)
+    async with bench(tmp_path, scale=1.0, config=config) as b:
+        record = b.manager.submit(TrialSpec(section=1, **{**SMALL, "settle_s": 0.0}))
+        done = await b.manager.wait_trial(record.id, timeout_s=20)
+        assert done.state == "failed"
+        assert "never reported DONE after 3 attempts" in done.reason
+        assert done.done_rows == 1  # step 0 needs no motion
+        await asyncio.sleep(0.1)
+        assert b.twin.world.actuator_steps() == (0, 0)
+
+
+async def test_trials_run_one_after_another(tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        first = b.manager.submit(TrialSpec(section=1, **{**SMALL, "max_steps": 50}))
+        second = b.manager.submit(TrialSpec(section=4, **{**SMALL, "max_steps": 50,
+                                                           "direction": "negative"}))
+        assert b.manager.trial(second.id).state == "queued"
+        done2 = await b.manager.wait_trial(second.id, timeout_s=30)
+        done1 = b.manager.trial(first.id)
+        assert done1.state == done2.state == "completed"
+        assert done1.ended_at is not None and done2.started_at is not None
+        assert done1.ended_at <= done2.started_at
+        assert {r.direction for r in b.store.rows(second.id)} == {"negative"}
+
+
+async def test_without_the_slide_capability_the_operator_is_prompted(tmp_path: Path) -> None:
+    async with bench(tmp_path, params=TwinParams(seed=1, slide=False)) as b:
+        events = b.hub.subscribe(4096)
+        record = b.manager.submit(TrialSpec(section=2, **{**SMALL, "max_steps": 30}))
+        async with asyncio.timeout(5):
+            while True:
+                e = await events.get()
+                if e["topic"] == "trial.prompt":
+                    break
+        assert e["section"] == 2 and not e["resolved"] and "Slide both RFS" in e["message"]
+        assert b.store.row_count(record.id) == 0
+        counts = b.twin.firmware.params.section_depth_counts(2)
+        b.twin.world.move_rack_by_hand("B", counts)
+        done = await b.manager.wait_trial(record.id, timeout_s=20)
+        events.close()
+        assert done.state == "completed"
+        first = b.store.rows(record.id)[0]
+        assert abs(first.e_l_mm - counts * 0.02) <= 0.5
+
+
+@dataclass(frozen=True)
+class _Average:
+    joints_mm: Any
+    std_mm: Any
+    count: int
+    requested: int
+    flagged: int
+    flag_reasons: tuple[str, ...]
+
+
+class FlakyCamera:
+    """A camera double: good averages, except every third step, whose frames are flagged."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    async def collect(self, n_frames: int, timeout_s: float) -> _Average:
+        self.calls += 1
+        await asyncio.sleep(0)
+        if self.calls % 3 == 0:
+            return _Average(None, None, 0, n_frames, n_frames, ("blue pair not found",))
+        joints = np.arange(10, dtype=np.float64).reshape(5, 2)
+        return _Average(joints, np.full((5, 2), 0.01), n_frames, n_frames, 0, ())
+
+
+async def test_flagged_frames_keep_the_row_and_mark_it(tmp_path: Path) -> None:
+    camera = FlakyCamera()
+    async with bench(tmp_path, camera=camera) as b:
+        record = b.manager.submit(TrialSpec(section=1, **{**SMALL, "max_steps": 50,
+                                                           "frames_per_step": 5}))
+        done = await b.manager.wait_trial(record.id, timeout_s=20)
+        assert done.state == "completed"
+        rows = b.store.rows(record.id)
+        assert len(rows) == 11
+        flagged = [r for r in rows if not r.has_ground_truth]
+        assert len(flagged) == 3
+        assert all(r.flags[0].startswith("camera:0/5") for r in flagged)
+        good = [r for r in rows if r.has_ground_truth]
+        assert all(r.n_frames == 5 and r.joints_mm[0] == (0.0, 1.0) for r in good)  # type: ignore[index]
+
+
+async def test_a_stopped_daemon_interrupts_the_trial_and_resume_continues(
+        tmp_path: Path) -> None:
+    spec = TrialSpec(section=1, **SMALL)
+    async with bench(tmp_path) as b:
+        record = b.manager.submit(spec)
+        await wait_rows(b, record.id, 12)
+        await b.manager.stop()
+        stopped = b.manager.trial(record.id)
+        assert stopped.state == "interrupted" and stopped.reason
+        assert b.twin.world.actuator_steps() == (0, 0)
+        kept = stopped.done_rows
+        assert kept >= 12
+        b.manager.resume(record.id)
+        assert b.manager.trial(record.id).state == "queued"
+        await b.manager.start()
+        done = await b.manager.wait_trial(record.id, timeout_s=30)
+        assert done.state == "completed"
+        assert_contiguous(b, record.id, spec)
+
+
+async def test_a_campaign_runs_its_trials_and_archives_them(tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        spec = CampaignSpec(sections=[1, 4], repeats=1, **{**SMALL, "max_steps": 50})
+        campaign = b.manager.submit_campaign(spec)
+        status = b.manager.campaign_status(campaign.id)
+        assert status["progress"]["trials_total"] == 2 and status["state"] == "queued"
+        done = await b.manager.wait_campaign(campaign.id, timeout_s=30)
+        assert done.state == "completed", done.reason
+        status = b.manager.campaign_status(campaign.id)
+        assert status["progress"] == {"trials_done": 2, "trials_total": 2, "done": 22,
+                                      "total": 22}
+        out = await b.manager.archive(campaign.id, tmp_path / "c.zip")
+        with zipfile.ZipFile(out) as zf:
+            names = set(zf.namelist())
+            manifest = json.loads(zf.read("manifest.json"))
+            for path, digest in manifest["sha256"].items():
+                assert hashlib.sha256(zf.read(path)).hexdigest() == digest
+            paper = [n for n in names if n.startswith("paper/")]
+            assert len(paper) == 2
+            for name in paper:
+                lines = list(csv.reader(io.StringIO(zf.read(name).decode())))
+                assert len(lines) == 12 and {len(line) for line in lines} == {14}
+        assert len([n for n in names if n.startswith("full/")]) == 2
+        assert manifest["firmware"]["name"] == "CDMSense-Twin"
+        assert manifest["total_rows"] == 22
+        assert manifest["software"]["name"] == "cdmsense"
+        assert [t["section"] for t in manifest["trials"]] == [1, 4]
+
+
+async def test_a_campaign_pauses_resumes_and_aborts(tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        spec = CampaignSpec(sections=[1, 2, 3], repeats=1, **SMALL)
+        campaign = b.manager.submit_campaign(spec)
+        first = b.store.trials(campaign_id=campaign.id)[0]
+        await wait_rows(b, first.id, 3)
+        b.manager.pause_campaign(campaign.id)
+        assert b.manager.campaign(campaign.id).state == "paused"
+        await wait_state(b, first.id, "paused")
+        b.manager.resume_campaign(campaign.id)
+        await wait_state(b, first.id, "completed", timeout_s=30)
+        second = b.store.trials(campaign_id=campaign.id)[1]
+        await wait_rows(b, second.id, 2)
+        b.manager.abort_campaign(campaign.id)
+        done = await b.manager.wait_campaign(campaign.id, timeout_s=20)
+        assert done.state == "aborted"
+        states = [t.state for t in b.store.trials(campaign_id=campaign.id)]
+        assert states == ["completed", "aborted", "aborted"]
+        assert b.twin.world.actuator_steps() == (0, 0)
