@@ -57,6 +57,11 @@ class Estimate:
     joints: tuple[JointEstimate, ...]  # the section's joint, or all five (full-shape model)
     latency_us: float  # the ONNX Runtime call
 
+    @property
+    def joints_mm(self) -> dict[int, tuple[float, float]]:
+        """``{joint: (x, y)}`` — the form the shape stream reads."""
+        return {j.n: (j.x_mm, j.y_mm) for j in self.joints}
+
 
 @dataclass(frozen=True, slots=True)
 class ModelEntry:
@@ -182,13 +187,15 @@ class Estimator:
     def activate(self, name: str | Path) -> ModelEntry:
         """Load, check and switch to a model; raises UnknownModel or ModelError, keeping the old.
 
+        ``name`` is a registry name (``str``) or a model file (``Path``).
+
         Blocking (reads the file and builds a session: ~0.1 s for the paper's 16.8 MB); call it
         from a thread in async code.
         """
         path: Path | None = None
         key = str(name)
-        if isinstance(name, Path) or key.endswith(".onnx"):
-            path = Path(name)
+        if isinstance(name, Path):  # a file, e.g. --model; a str is only ever a registry name
+            path = name
             key = path.stem
         else:
             entry = self._entries.get(key) or self.rescan().get(key)

@@ -51,7 +51,7 @@ def fit_baseline(x: FloatArray, y: FloatArray, degree: int, ridge: float = 0.0,
     else:
         coef, *_ = np.linalg.lstsq(feats, y, rcond=None)
     label = name or ("linear least squares" if degree == 1 else f"polynomial ridge (deg {degree})")
-    return Baseline(label, degree, mean, scale, coef)
+    return Baseline(label, degree, mean, scale, np.asarray(coef, dtype=np.float64))
 
 
 def fit_baselines(x: FloatArray, y: FloatArray) -> list[Baseline]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import logging
 import os
 import tempfile
 import warnings
@@ -53,7 +54,8 @@ def onnx_bytes(module: Any, outputs: int) -> bytes:
     buf = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.onnx.export(
+        export: Any = torch.onnx.export
+        export(
             module, (torch.zeros(1, 4, dtype=torch.float32),), buf,
             input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
             dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
@@ -141,7 +143,12 @@ def quantize_int8(data: bytes) -> bytes:
         src = Path(tmp) / "fp32.onnx"
         dst = Path(tmp) / "int8.onnx"
         src.write_bytes(data)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8)
+        # It logs a "consider pre-processing" hint on the root logger for every call.
+        logging.disable(logging.WARNING)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8)
+        finally:
+            logging.disable(logging.NOTSET)
         return dst.read_bytes()

@@ -24,7 +24,7 @@ PAPER_WIDTH = 1024
 N_INPUTS = 4
 
 
-class ResidualBlock(nn.Module):  # type: ignore[misc]
+class ResidualBlock(nn.Module):
     """``ReLU(x + Linear(ReLU(Linear(x))))`` at constant width."""
 
     def __init__(self, width: int) -> None:
@@ -37,7 +37,7 @@ class ResidualBlock(nn.Module):  # type: ignore[misc]
         return self.act(x + self.fc2(self.act(self.fc1(x))))
 
 
-class CalibrationNet(nn.Module):  # type: ignore[misc]
+class CalibrationNet(nn.Module):
     """Linear(4 → width), two residual blocks, Linear(width → outputs)."""
 
     def __init__(self, outputs: int = 2, width: int = PAPER_WIDTH, blocks: int = 2) -> None:
@@ -53,7 +53,7 @@ class CalibrationNet(nn.Module):  # type: ignore[misc]
         return self.out(self.blocks(self.act(self.inp(x))))
 
 
-class Normalised(nn.Module):  # type: ignore[misc]
+class Normalised(nn.Module):
     """The network with its input and output normalisation inside: raw units in, mm out."""
 
     def __init__(self, net: CalibrationNet, x_mean: np.ndarray, x_scale: np.ndarray,

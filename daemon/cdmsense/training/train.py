@@ -130,7 +130,7 @@ def build_module(outputs: int, width: int, norm: Normalisation) -> tuple[Any, An
 
     from cdmsense.training.network import CalibrationNet
 
-    class Whitened(nn.Module):  # type: ignore[misc]
+    class Whitened(nn.Module):
         """``(x - mean) @ W`` → net → ``* scale + mean``; everything float32, inside the graph."""
 
         def __init__(self, net: Any) -> None:
@@ -142,7 +142,8 @@ def build_module(outputs: int, width: int, norm: Normalisation) -> tuple[Any, An
             self.register_buffer("y_scale", torch.tensor(norm.y_scale, dtype=torch.float32))
 
         def forward(self, x: Any) -> Any:
-            z = torch.matmul(x - self.x_mean, self.x_whiten)
+            whiten: Any = self.x_whiten
+            z = torch.matmul(x - self.x_mean, whiten)
             return self.net(z) * self.y_scale + self.y_mean
 
     net = CalibrationNet(outputs, width)
@@ -168,7 +169,6 @@ def train_model(data: Dataset | Path, out_dir: Path, config: TrainConfig, *,
         check_against_torch,
         onnx_bytes,
         ort_predict,
-        quantize_int8,
         sidecar_io,
         write_model,
     )
@@ -223,7 +223,7 @@ def train_model(data: Dataset | Path, out_dir: Path, config: TrainConfig, *,
             for i in range(0, len(xt), config.batch_size):
                 idx = perm[i:i + config.batch_size]
                 opt.zero_grad(set_to_none=True)
-                loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+                loss: Any = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
                 loss.backward()
                 opt.step()
                 sched.step()
@@ -307,19 +307,31 @@ def train_model(data: Dataset | Path, out_dir: Path, config: TrainConfig, *,
 
         extra += write_report(onnx_path, dataset, split)
     if config.int8:
-        q = quantize_int8(data_bytes)
-        q_name = f"{config.model_name}-int8"
-        q_metrics = evaluate_predictions(dataset, split, variant, lambda x: ort_predict(q, x))
-        q_sidecar = json.loads(json.dumps(sidecar))
-        q_sidecar["architecture"]["precision"] = "int8 (dynamic, onnxruntime.quantization)"
-        q_sidecar["metrics"] = {**q_metrics, "quantized_from": config.model_name}
-        q_path = write_model(out_dir, q_name, q, q_sidecar)
-        extra.append(q_path)
-        if report:
-            from cdmsense.training.evaluate import write_report
-
-            extra += write_report(q_path, dataset, split)
+        extra += write_int8(data_bytes, sidecar, out_dir, f"{config.model_name}-int8", dataset,
+                            split, report=report)
     return TrainResult(onnx_path, sidecar, history, module, dataset, split, extra)
+
+
+def write_int8(data_bytes: bytes, sidecar: dict[str, Any], out_dir: Path, name: str,
+               dataset: Dataset, split: Split, *, report: bool = True) -> list[Path]:
+    """Dynamic int8 quantisation of an exported model, scored and written with its sidecar."""
+    from cdmsense.training.evaluate import evaluate_predictions, write_report
+    from cdmsense.training.export import ort_predict, quantize_int8, write_model
+
+    q = quantize_int8(data_bytes)
+    metrics = evaluate_predictions(dataset, split, sidecar["variant"],
+                                   lambda x: ort_predict(q, x))
+    q_sidecar = json.loads(json.dumps({k: v for k, v in sidecar.items()
+                                       if k not in ("format", "name", "onnx", "onnx_sha256",
+                                                    "onnx_bytes")}))
+    q_sidecar["architecture"]["precision"] = "int8 (dynamic, onnxruntime.quantization)"
+    source = sidecar.get("name") or name.removesuffix("-int8")
+    q_sidecar["metrics"] = {**metrics, "quantized_from": source}
+    q_path = write_model(out_dir, name, q, q_sidecar)
+    paths = [q_path]
+    if report:
+        paths += write_report(q_path, dataset, split)
+    return paths
 
 
 def train_command(data: Path, out: Path, variant: str = "paper", width: int | None = None,

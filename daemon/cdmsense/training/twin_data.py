@@ -25,7 +25,7 @@ import math
 import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from cdmsense.store.records import TrialRow
 
 ARCHIVE_FORMAT = "cdmsense-campaign-archive/1"
 Direction = Literal["positive", "negative"]
+Phase = Literal["bend", "straighten"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,7 +74,7 @@ def run_trial(world: TwinWorld, clock: ManualClock, trial_id: int, section: int,
     period_s = 1.0 / p.sample_rate_hz
     for direction in campaign.directions:
         actuator: ActuatorName = "A" if direction == "positive" else "B"
-        plan = [("bend", k * campaign.increment) for k in range(n + 1)]
+        plan: list[tuple[Phase, int]] = [("bend", k * campaign.increment) for k in range(n + 1)]
         plan += [("straighten", k * campaign.increment) for k in range(n - 1, -1, -1)]
         for phase, target in plan:
             world.move_actuator(actuator, target)
@@ -100,7 +101,7 @@ def run_trial(world: TwinWorld, clock: ManualClock, trial_id: int, section: int,
             m_rl, s_rl = _mean_sd(np.asarray(rl))
             m_rr, s_rr = _mean_sd(np.asarray(rr))
             rows.append(TrialRow(
-                trial_id=trial_id, index=len(rows), phase=phase,  # type: ignore[arg-type]
+                trial_id=trial_id, index=len(rows), phase=phase,
                 direction=direction, commanded_steps=target, t_s=clock.now() - t0,
                 e_l_mm=m_el, e_r_mm=m_er, r_l=m_rl, r_r=m_rr,
                 n_samples=campaign.samples_per_step, e_l_sd_mm=s_el, e_r_sd_mm=s_er,
@@ -110,8 +111,8 @@ def run_trial(world: TwinWorld, clock: ManualClock, trial_id: int, section: int,
                 n_frames=campaign.frames_per_step, wall_time_s=math.nan,
             ))
     # The runner's cleanup: every actuator back to 0.
-    for act in ("A", "B"):
-        world.move_actuator(act, 0)  # type: ignore[arg-type]
+    for act in cast(tuple[ActuatorName, ...], ("A", "B")):
+        world.move_actuator(act, 0)
     _run_until_still(world, clock)
     return rows
 
@@ -147,7 +148,7 @@ def generate_campaign(out: Path, *, seed: int = 0,
             }
             for layout in ("paper", "full"):
                 path = f"{layout}/{stem}.csv"
-                data = to_csv(rows, layout).encode()  # type: ignore[arg-type]
+                data = to_csv(rows, layout).encode()
                 files[path] = data
                 entry["files"][layout] = {"path": path,
                                           "sha256": hashlib.sha256(data).hexdigest()}

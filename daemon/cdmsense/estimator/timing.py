@@ -1,0 +1,36 @@
+"""Timing one estimate at a time, the way the daemon calls a model (for bench and sweep)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from cdmsense.estimator.model import OnnxModel
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def time_calls(call: Callable[[float, float, float, float], object], inputs: FloatArray,
+               repeats: int, warmup: int = 200) -> dict[str, float]:
+    """p50/p90/p99/mean (µs) of ``call(rl, rr, el, er)`` over ``repeats`` calls cycling inputs."""
+    rows = [tuple(float(v) for v in r) for r in np.asarray(inputs).reshape(-1, 4)]
+    n = len(rows)
+    for i in range(warmup):
+        call(*rows[i % n])
+    out = np.empty(repeats, dtype=np.float64)
+    clock = time.perf_counter_ns
+    for i in range(repeats):
+        a, b, c, d = rows[i % n]
+        t0 = clock()
+        call(a, b, c, d)
+        out[i] = (clock() - t0) / 1000.0
+    return {"p50_us": float(np.percentile(out, 50)), "p90_us": float(np.percentile(out, 90)),
+            "p99_us": float(np.percentile(out, 99)), "mean_us": float(out.mean()),
+            "calls": repeats}
+
+
+def time_model(model: OnnxModel, inputs: FloatArray, repeats: int = 5000) -> dict[str, float]:
+    return time_calls(model.predict_one, inputs, repeats)

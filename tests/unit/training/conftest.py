@@ -1,0 +1,18 @@
+"""Small twin campaigns shared by the training tests (built once per session, in tmp)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cdmsense.training.twin_data import TwinCampaign, generate_campaign
+
+# 5 sections x 3 repeats, both directions, 40-step increments: 73 rows a trial, 1095 in all.
+SMALL = TwinCampaign(increment=40)
+
+
+@pytest.fixture(scope="session")
+def small_archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return generate_campaign(tmp_path_factory.mktemp("twin") / "small.zip", seed=3,
+                             campaign=SMALL)
