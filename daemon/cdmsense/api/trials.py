@@ -1,0 +1,120 @@
+"""Trials: create and queue, list, inspect, pause, resume, abort; rows and CSV exports."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Path, Query, status
+from fastapi.responses import Response
+
+from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.service import Services
+from cdmsense.store import to_csv
+from cdmsense.trials import InvalidTransition, TrialManager, TrialSpec, UnknownTrial
+from cdmsense.trials.runner import row_payload
+
+TrialId = Annotated[int, Path(ge=1, le=2**62, description="trial id")]
+
+TRIAL_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no access token"},
+    403: {"description": "wrong access token"},
+    404: {"description": "no trial with that id"},
+    409: {"description": "impossible in the trial's state"},
+    503: {"description": "trials are not available in this daemon"},
+}
+
+
+def manager_of(services: Services) -> TrialManager:
+    manager = services.trials
+    if not isinstance(manager, TrialManager):
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE,
+                            "trials are not available: the daemon runs without a trial manager")
+    return manager
+
+
+def trial_call_error(exc: UnknownTrial | InvalidTransition) -> HTTPException:
+    if isinstance(exc, UnknownTrial):
+        return HTTPException(status.HTTP_404_NOT_FOUND, str(exc).strip("'\""))
+    return HTTPException(status.HTTP_409_CONFLICT, str(exc))
+
+
+def router() -> APIRouter:
+    api = APIRouter(prefix="/api/trials", tags=["trials"], responses=TRIAL_ERRORS)
+
+    @api.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep])
+    async def create(body: TrialSpec, services: ServicesDep) -> dict[str, Any]:
+        """Create a trial and queue it behind any queued before it (201 with id and state)."""
+        manager = manager_of(services)
+        record = manager.submit(body)
+        return manager.trial_status(record.id)
+
+    @api.get("")
+    async def list_trials(services: ServicesDep) -> list[dict[str, Any]]:
+        """Every trial, oldest first, with state, reason and progress."""
+        manager = manager_of(services)
+        return [manager.trial_status(t.id) for t in manager.trials()]
+
+    @api.get("/{trial_id}")
+    async def get(trial_id: TrialId, services: ServicesDep) -> dict[str, Any]:
+        """One trial: ``state``, ``reason``, ``progress: {done, total}``, ``eta_s``, spec."""
+        try:
+            return manager_of(services).trial_status(trial_id)
+        except (UnknownTrial, InvalidTransition) as exc:
+            raise trial_call_error(exc) from exc
+
+    def control(name: Literal["pause", "resume", "abort"]) -> Any:
+        async def act(trial_id: TrialId, services: ServicesDep) -> dict[str, Any]:
+            manager = manager_of(services)
+            try:
+                getattr(manager, name)(trial_id)
+                return manager.trial_status(trial_id)
+            except (UnknownTrial, InvalidTransition) as exc:
+                raise trial_call_error(exc) from exc
+
+        act.__name__ = name
+        return act
+
+    api.post("/{trial_id}/pause", dependencies=[TokenDep],
+             summary="Pause at the next step boundary")(control("pause"))
+    api.post("/{trial_id}/resume", dependencies=[TokenDep],
+             summary="Resume a paused trial, or requeue an interrupted one")(control("resume"))
+    api.post("/{trial_id}/abort", dependencies=[TokenDep],
+             summary="Abort: actuators back to 0, the trial ends aborted")(control("abort"))
+
+    @api.get("/{trial_id}/rows")
+    async def rows(
+        trial_id: TrialId,
+        services: ServicesDep,
+        offset: Annotated[int, Query(ge=0, le=2**31)] = 0,
+        limit: Annotated[int, Query(ge=1, le=100_000)] = 10_000,
+    ) -> dict[str, Any]:
+        """The committed rows in index order (NaN as null; ``joints_mm`` null without truth)."""
+        manager = manager_of(services)
+        try:
+            record = manager.trial(trial_id)
+        except UnknownTrial as exc:
+            raise trial_call_error(exc) from exc
+        found = manager.store.rows(trial_id, offset=offset, limit=limit)
+        return {"trial_id": trial_id, "total": record.done_rows, "offset": offset,
+                "rows": [row_payload(r) for r in found]}
+
+    @api.get("/{trial_id}/csv", response_class=Response,
+             responses={200: {"content": {"text/csv": {}}}})
+    async def csv(
+        trial_id: TrialId,
+        services: ServicesDep,
+        layout: Annotated[Literal["paper", "full"], Query(
+            description="paper: exactly E_L,E_R,R_L,R_R,x1..y5; full: every column")] = "paper",
+    ) -> Response:
+        """The trial's rows as CSV (a header line, then one line per row)."""
+        manager = manager_of(services)
+        try:
+            manager.trial(trial_id)
+        except UnknownTrial as exc:
+            raise trial_call_error(exc) from exc
+        text = await asyncio.to_thread(lambda: to_csv(manager.store.rows(trial_id), layout))
+        return Response(text, media_type="text/csv", headers={
+            "Content-Disposition": f'attachment; filename="trial-{trial_id}-{layout}.csv"'})
+
+    return api
