@@ -29,7 +29,8 @@ FULL_COLUMNS: tuple[str, ...] = (
 
 
 def _num(value: float) -> str:
-    return "" if math.isnan(value) else repr(float(value))
+    # Ten significant digits: far below any measurement's resolution, and no 96.24000000000001.
+    return "" if math.isnan(value) else format(float(value), ".10g")
 
 
 def _joints(row: TrialRow) -> list[str]:
