@@ -129,6 +129,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a model is for everyone to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -136,8 +137,16 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 def quantize_int8(data: bytes) -> bytes:
-    """Dynamic int8 quantisation of the MatMul/Gemm weights (onnxruntime.quantization)."""
+    """Dynamic int8 quantisation of the network's layers (onnxruntime.quantization).
+
+    The input whitening stays fp32: quantising its raw input (E in 17..107 mm on 256 levels)
+    wipes out E_R − E_L, the bend, and the error grows from 0.05 to over 2 mm.
+    """
+    import onnx
     from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    graph = onnx.load_from_string(data).graph
+    keep_fp32 = [n.name for n in graph.node if not n.name.startswith("/net/")]
 
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "fp32.onnx"
@@ -148,7 +157,8 @@ def quantize_int8(data: bytes) -> bytes:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8)
+                quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8,
+                                 nodes_to_exclude=keep_fp32)
         finally:
             logging.disable(logging.NOTSET)
         return dst.read_bytes()

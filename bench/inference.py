@@ -1,0 +1,136 @@
+"""Inference latency per estimate, one at a time on one thread, as the daemon calls a model.
+
+For every model in the models folder (the shipped ones: paper, fast, full) and, as the baseline
+in the same run, the paper architecture in fp32: p50/p99 of one ``OnnxModel.predict_one`` call
+(ONNX Runtime, ``intra_op_num_threads=1``), of one whole ``Estimator.predict`` (with the latency
+bookkeeping) for the active model, and of PyTorch eager at batch 1 when torch is installed.
+Ratios are to the paper fp32 model in this run and to the paper's 1.16 ms.
+
+    .venv/bin/python bench/inference.py [--models models] [--calls 20000] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cdmsense.estimator import Estimator, OnnxModel
+from cdmsense.estimator.timing import time_calls, time_model
+
+PAPER_LATENCY_US = 1160.0
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _inputs(n: int = 512, seed: int = 0) -> np.ndarray:
+    """Plausible sensor readings across the five sections and ±90°."""
+    rng = np.random.default_rng(seed)
+    depth = rng.choice([17.68, 37.32, 56.96, 76.60, 96.24], n)
+    bend = rng.uniform(-11, 11, n)
+    rl = 512 + np.clip(bend, 0, None) * 30 + rng.normal(0, 1, n)
+    rr = 512 + np.clip(-bend, 0, None) * 30 + rng.normal(0, 1, n)
+    return np.stack([rl, rr, depth - bend, depth + bend], axis=1)
+
+
+def _torch_eager(model: OnnxModel, x: np.ndarray, calls: int) -> dict[str, float] | None:
+    """The same architecture in PyTorch eager at batch 1, one thread (None without torch).
+
+    Its weights are freshly initialised: the time of a dense layer does not depend on them.
+    """
+    try:
+        import torch
+
+        from cdmsense.training.network import CalibrationNet
+    except ImportError:
+        return None
+    torch.set_num_threads(1)
+    width = int(model.sidecar.raw["architecture"]["width"])
+    net = CalibrationNet(model.output_width, width).eval()
+    buf = torch.zeros(1, 4)
+
+    def call(a: float, b: float, c: float, d: float) -> object:
+        buf[0, 0], buf[0, 1], buf[0, 2], buf[0, 3] = a, b, c, d
+        with torch.inference_mode():
+            return net(buf)
+
+    return time_calls(call, x, calls)
+
+
+def run(models_dir: Path, calls: int) -> list[dict[str, Any]]:
+    x = _inputs()
+    rows: list[dict[str, Any]] = []
+    paths = sorted(models_dir.glob("*.onnx"))
+    paper = next((p for p in paths if p.stem == "paper"), None)
+    order = ([paper] if paper else []) + [p for p in paths if p != paper]
+    for path in order:
+        model = OnnxModel(path, threads=1)
+        arch = model.sidecar.raw.get("architecture", {})
+        t = time_model(model, x, calls)
+        rows.append({"what": f"{model.name} (ONNX Runtime)", "width": arch.get("width"),
+                     "precision": str(arch.get("precision", "?")).split(" ")[0],
+                     "outputs": model.output_width, **t})
+        if path == paper or model.name == "fast":
+            eager = _torch_eager(model, x, max(2000, calls // 4))
+            if eager is not None:
+                rows.append({"what": f"{model.name} (torch eager)", "width": arch.get("width"),
+                             "precision": "fp32", "outputs": model.output_width, **eager})
+    est = Estimator([models_dir])
+    if est.active_name is not None:
+        sec = np.array([1, 2, 3, 4, 5])[np.argmin(np.abs(
+            x[:, 2:].mean(axis=1)[:, None] - np.array([17.68, 37.32, 56.96, 76.60, 96.24])),
+            axis=1)]
+        rows_in = [(*map(float, r), int(s)) for r, s in zip(x, sec, strict=True)]
+        i = 0
+
+        def predict(a: float, b: float, c: float, d: float) -> object:
+            nonlocal i
+            i += 1
+            return est.predict(a, b, c, d, rows_in[i % len(rows_in)][4])
+
+        t = time_calls(predict, x, calls)
+        rows.append({"what": f"Estimator.predict ({est.active_name})", "width": None,
+                     "precision": "", "outputs": None, **t})
+    return rows
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    base = next((r for r in rows if r["what"] == "paper (ONNX Runtime)"), rows[0])
+    head = (f"{'what':32} {'width':>5} {'prec':>5} {'p50 µs':>8} {'p99 µs':>8} "
+            f"{'vs paper fp32 (p50)':>20} {'vs paper 1.16 ms':>17}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(
+            f"{r['what']:32} {r['width'] or '':>5} {r['precision']:>5} {r['p50_us']:8.1f} "
+            f"{r['p99_us']:8.1f} {base['p50_us'] / r['p50_us']:19.1f}× "
+            f"{PAPER_LATENCY_US / r['p50_us']:16.1f}×")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", type=Path, default=REPO / "models",
+                        help="folder of ONNX models with sidecars [models/]")
+    parser.add_argument("--calls", type=int, default=20000, help="timed calls per model")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    args = parser.parse_args(argv)
+    if not any(args.models.glob("*.onnx")):
+        print(f"no models in {args.models}: run `make model` first", file=sys.stderr)
+        return 1
+    rows = run(args.models, args.calls)
+    if args.json:
+        print(json.dumps({"rows": rows, "paper_latency_us": PAPER_LATENCY_US,
+                          "cpu_count": os.cpu_count()}, indent=2))
+    else:
+        print(f"one estimate per call, one thread, {args.calls} calls per model "
+              f"(os.cpu_count()={os.cpu_count()}, load avg {os.getloadavg()[0]:.2f})")
+        print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
