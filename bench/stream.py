@@ -1,0 +1,414 @@
+"""End-to-end latency of the live shape: a sample line into the serial port -> a /ws/shape frame.
+
+The benchmark plays the rig firmware itself on a pseudo-terminal (it answers HELLO and ACKs
+commands, and writes ``S`` sample lines at the chosen rate), starts the real daemon on it
+(``cdmsense serve --rig /dev/pts/N``), and connects WebSocket clients on 127.0.0.1 from
+separate processes. Frames are matched to the sample lines by ``seq``; the latency is the time
+from the line's ``write()`` to the frame's arrival at a client (CLOCK_MONOTONIC is shared by
+all processes). It prints p50/p99 per device rate and client count, the daemon's CPU share
+(from ``/proc/PID/stat``), frames lost by clients that keep up, and what one stalled client
+(one that never reads) does to the others' p99 and the daemon's memory.
+
+    .venv/bin/python bench/stream.py            # the default table, about 1.5 minutes
+    .venv/bin/python bench/stream.py --help
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import multiprocessing as mp
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cdmsense import protocol as p
+
+URL_RE = re.compile(r"(http://127\.0\.0\.1:(\d+))/\?token=(\S+)")
+TOKEN = "bench-stream-token-0123456789"
+MAX_SEQ = 2_000_000
+
+
+# --- the rig, played on a pty -----------------------------------------------------------------
+
+
+class PtyRig:
+    """Protocol v1 firmware just good enough for the daemon: HELLO, ACK/DONE, samples at a rate."""
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self.rate_hz = 0.0
+        self.t_write = np.full(MAX_SEQ, np.nan)
+        self.seq = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._reader, daemon=True),
+                         threading.Thread(target=self._writer, daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _send(self, data: bytes) -> None:
+        with self._lock:
+            os.write(self.master, data)
+
+    def _reader(self) -> None:
+        decoder = p.LineDecoder("host")
+        while not self._stop.is_set():
+            try:
+                data = os.read(self.master, 4096)
+            except OSError:
+                return
+            for msg in decoder.feed(data):
+                if isinstance(msg, p.HelloRequest):
+                    self._send(p.encode(p.Hello("bench-rig", "1.0", 1)))
+                elif isinstance(msg, (p.Move, p.Stop, p.Zero, p.Rate, p.Ping, p.Slide)):
+                    self._send(p.encode(p.Ack(msg.id, True)))
+                    if isinstance(msg, (p.Move, p.Slide)):
+                        self._send(p.encode(p.Done(msg.id)))
+
+    def _writer(self) -> None:
+        counts = round(57.0 / 0.02)  # the sensors at section 3
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if self.rate_hz <= 0:
+                time.sleep(0.01)
+                next_t = time.monotonic()
+                continue
+            period = 1.0 / self.rate_hz
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -0.1:
+                next_t = time.monotonic()  # fell far behind: do not burst to catch up
+            seq = self.seq
+            line = p.encode(p.Sample(seq, int(time.monotonic() * 1000) % 2**31,
+                                     500.0 + (seq % 50), 510.0, counts, counts, 0, 0, 0))
+            try:
+                self._send(line)
+            except OSError:
+                return
+            self.t_write[seq % MAX_SEQ] = time.monotonic()
+            self.seq += 1
+
+
+# --- the daemon -------------------------------------------------------------------------------
+
+
+class Daemon:
+    def __init__(self, rig_path: str, data_dir: Path) -> None:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("CDMSENSE_")}
+        env.update(CDMSENSE_TOKEN=TOKEN, PYTHONUNBUFFERED="1")
+        exe = shutil.which("cdmsense", path=str(Path(sys.executable).parent)) or "cdmsense"
+        self.proc = subprocess.Popen(
+            [exe, "serve", "--rig", rig_path, "--port", "0", "--data-dir", str(data_dir),
+             "--log-level", "warning"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, env=env)
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + 30
+        for line in self.proc.stdout:
+            match = URL_RE.search(line)
+            if match:
+                self.base = match.group(1)
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError("the daemon did not print its URL")
+        else:
+            raise RuntimeError(f"the daemon exited with {self.proc.wait()}")
+        self._drain = threading.Thread(target=lambda: [None for _ in self.proc.stdout or ()],
+                                       daemon=True)
+        self._drain.start()
+        self.port = int(self.base.rsplit(":", 1)[1])
+        self.ws = self.base.replace("http://", "ws://") + "/ws/shape"
+
+    def cpu_s(self) -> float:
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def rss_kb(self) -> int:
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+        return 0
+
+    def wait_connected(self) -> None:
+        import httpx
+
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.base + "/api/status").json()["rig"]["connected"]:
+                    return
+            except (httpx.HTTPError, KeyError):
+                pass
+            time.sleep(0.1)
+        raise RuntimeError("the daemon never connected to the pty rig")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+# --- clients, in other processes --------------------------------------------------------------
+
+
+def _seq_of(payload: bytes) -> int:
+    i = payload.index(b'"seq":') + 6
+    return int(payload[i:payload.index(b",", i)])
+
+
+def handshake(port: int, rcvbuf: int | None = None) -> tuple[socket.socket, bytes]:
+    """A WebSocket client handshake on a plain socket; returns it and any bytes read past it."""
+    import base64
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    if rcvbuf is not None:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)  # before connect
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    sock.connect(("127.0.0.1", port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    sock.sendall((f"GET /ws/shape HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
+                  "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    head = b""
+    while b"\r\n\r\n" not in head:
+        chunk = sock.recv(4096)
+        if not chunk:
+            raise RuntimeError("the daemon closed the WebSocket handshake")
+        head += chunk
+    if not head.startswith(b"HTTP/1.1 101"):
+        raise RuntimeError(f"WebSocket refused: {head[:80]!r}")
+    return sock, head.split(b"\r\n\r\n", 1)[1]
+
+
+def client_process(port: int, n: int, ready: Any, results: Any, stop: Any) -> None:
+    """``n`` WebSocket clients in one process; report (seq, t_recv) arrays when told to stop.
+
+    A lean client on plain sockets and a selector (server frames are unmasked: a 2..10 byte
+    header, then the text), so that 100 clients on a small machine measure the daemon rather
+    than the cost of a client library.
+    """
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    bufs: list[bytes] = []
+    logs: list[list[tuple[int, float]]] = []
+    socks: list[socket.socket] = []
+    for i in range(n):
+        sock, rest = handshake(port)
+        sock.setblocking(False)
+        sel.register(sock, selectors.EVENT_READ, i)
+        socks.append(sock)
+        bufs.append(rest)
+        logs.append([])
+    ready.put(n)
+    while not stop.is_set():
+        for key, _ in sel.select(timeout=0.05):
+            i = key.data
+            try:
+                data = key.fileobj.recv(1 << 16)  # type: ignore[union-attr]
+            except BlockingIOError:
+                continue
+            t = time.monotonic()
+            if not data:
+                sel.unregister(key.fileobj)
+                continue
+            buf = bufs[i] + data
+            pos = 0
+            while len(buf) - pos >= 2:
+                size = buf[pos + 1] & 0x7F
+                hdr = 2
+                if size == 126:
+                    if len(buf) - pos < 4:
+                        break
+                    size, hdr = int.from_bytes(buf[pos + 2:pos + 4], "big"), 4
+                elif size == 127:
+                    if len(buf) - pos < 10:
+                        break
+                    size, hdr = int.from_bytes(buf[pos + 2:pos + 10], "big"), 10
+                if len(buf) - pos < hdr + size:
+                    break
+                if buf[pos] & 0x0F == 1:  # a text frame
+                    logs[i].append((_seq_of(buf[pos + hdr:pos + hdr + size]), t))
+                pos += hdr + size
+            bufs[i] = buf[pos:]
+    for sock in socks:
+        sock.close()
+    results.put([np.array(log, dtype=np.float64).reshape(-1, 2) for log in logs])
+
+
+def stalled_client(port: int) -> socket.socket:
+    """Completes the WebSocket handshake, then never reads again (a frozen browser tab)."""
+    return handshake(port, rcvbuf=4096)[0]
+
+
+# --- one measurement --------------------------------------------------------------------------
+
+
+@dataclass
+class Result:
+    rate_hz: float
+    clients: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    frames: int
+    lost: int
+    cpu_pct: float
+    rss_mb: float
+    note: str = ""
+
+
+def measure(rig: PtyRig, daemon: Daemon, rate_hz: float, clients: int, *, seconds: float,
+            warmup_s: float, per_process: int, note: str = "") -> Result:
+    rig.rate_hz = rate_hz
+    time.sleep(0.3)
+    ctx = mp.get_context("spawn")
+    ready, results, stop = ctx.Queue(), ctx.Queue(), ctx.Event()
+    sizes = [per_process] * (clients // per_process) + (
+        [clients % per_process] if clients % per_process else [])
+    procs = [ctx.Process(target=client_process, args=(daemon.port, n, ready, results, stop),
+                         daemon=True) for n in sizes]
+    for proc in procs:
+        proc.start()
+    for _ in procs:
+        ready.get(timeout=60)
+    time.sleep(warmup_s)
+    t0, cpu0 = time.monotonic(), daemon.cpu_s()
+    time.sleep(seconds)
+    t1, cpu1 = time.monotonic(), daemon.cpu_s()
+    time.sleep(0.2)  # let the last frames of the window arrive
+    stop.set()
+    logs: list[np.ndarray] = []
+    for _ in procs:
+        logs.extend(results.get(timeout=60))
+    for proc in procs:
+        proc.join(10)
+    rss = daemon.rss_kb() / 1024
+    t_write = rig.t_write
+    window = np.nonzero((t_write >= t0) & (t_write < t1))[0]
+    lat: list[np.ndarray] = []
+    lost = 0
+    frames = 0
+    for log in logs:
+        seqs = log[:, 0].astype(np.int64) % MAX_SEQ
+        inside = np.isin(seqs, window)
+        got = seqs[inside]
+        lost += len(window) - len(np.unique(got))
+        frames += len(got)
+        lat.append((log[inside, 1] - t_write[got]) * 1e3)
+    all_lat = np.concatenate(lat) if lat else np.array([np.nan])
+    return Result(rate_hz, clients, float(np.percentile(all_lat, 50)),
+                  float(np.percentile(all_lat, 99)), float(np.max(all_lat)), frames, lost,
+                  100 * (cpu1 - cpu0) / (t1 - t0), rss, note)
+
+
+def table(rows: list[Result]) -> str:
+    head = (f"{'rate Hz':>7} {'clients':>7} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+            f"{'frames':>8} {'lost':>5} {'CPU %':>6} {'RSS MB':>7}  note")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r.rate_hz:>7.0f} {r.clients:>7d} {r.p50_ms:>7.2f} {r.p99_ms:>7.2f} "
+                     f"{r.max_ms:>7.2f} {r.frames:>8d} {r.lost:>5d} {r.cpu_pct:>6.1f} "
+                     f"{r.rss_mb:>7.1f}  {r.note}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description="Latency from a sample line written into the serial port to the /ws/shape "
+                    "frame at WebSocket clients on 127.0.0.1 (the real daemon, a pty rig).")
+    ap.add_argument("--rates", default="20,200", help="device rates, Hz [20,200]")
+    ap.add_argument("--clients", default="1,10,100", help="client counts [1,10,100]")
+    ap.add_argument("--seconds", type=float, default=4.0, help="measured window per row [4]")
+    ap.add_argument("--warmup", type=float, default=1.0, help="after all clients connect [1]")
+    ap.add_argument("--per-process", type=int, default=25, help="clients per process [25]")
+    ap.add_argument("--high-rate", type=float, default=500.0,
+                    help="the sustained-rate row: rate, Hz (0 skips it) [500]")
+    ap.add_argument("--high-clients", type=int, default=10, help="... and its clients [10]")
+    ap.add_argument("--stall-s", type=float, default=10.0,
+                    help="how long a stalled client sits before the others are measured again "
+                         "(0 skips the stalled-client test) [10]")
+    ap.add_argument("--json", action="store_true", help="print the rows as JSON too")
+    args = ap.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",") if r]
+    counts = [int(c) for c in args.clients.split(",") if c]
+
+    rig = PtyRig()
+    with tempfile.TemporaryDirectory(prefix="cdmsense-bench-") as tmp:
+        daemon = Daemon(rig.path, Path(tmp))
+        rows: list[Result] = []
+        try:
+            rig.rate_hz = 20
+            daemon.wait_connected()
+            for rate in rates:
+                for n in counts:
+                    rows.append(measure(rig, daemon, rate, n, seconds=args.seconds,
+                                        warmup_s=args.warmup, per_process=args.per_process))
+                    print(table(rows[-1:]).splitlines()[-1], file=sys.stderr)
+            if args.high_rate > 0:
+                rows.append(measure(rig, daemon, args.high_rate, args.high_clients,
+                                    seconds=args.seconds, warmup_s=args.warmup,
+                                    per_process=args.per_process, note="sustained"))
+                print(table(rows[-1:]).splitlines()[-1], file=sys.stderr)
+            stall_summary = ""
+            if args.stall_s > 0:
+                base = measure(rig, daemon, 200, 10, seconds=args.seconds, warmup_s=args.warmup,
+                               per_process=args.per_process, note="before the stalled client")
+                stalled = stalled_client(daemon.port)
+                try:
+                    rss_start = daemon.rss_kb()
+                    time.sleep(args.stall_s)
+                    rss_filled = daemon.rss_kb()
+                    after = measure(rig, daemon, 200, 10, seconds=args.seconds,
+                                    warmup_s=args.warmup, per_process=args.per_process,
+                                    note=f"with a client stalled for {args.stall_s:.0f} s")
+                    rss_end = daemon.rss_kb()
+                finally:
+                    stalled.close()
+                rows += [base, after]
+                change = 100 * (after.p99_ms - base.p99_ms) / base.p99_ms
+                stall_summary = (
+                    f"stalled client: others' p99 {base.p99_ms:.2f} -> {after.p99_ms:.2f} ms "
+                    f"({change:+.1f} %); daemon RSS {rss_start / 1024:.1f} MB when it stalled, "
+                    f"{rss_filled / 1024:.1f} MB {args.stall_s:.0f} s later, "
+                    f"{rss_end / 1024:.1f} MB after the measurement")
+        finally:
+            daemon.stop()
+            rig.close()
+    print(f"cdmsense /ws/shape end-to-end (pty write -> WebSocket frame), {os.cpu_count()} CPUs, "
+          f"{args.seconds:.0f} s per row, clients in processes of {args.per_process}")
+    print(table(rows))
+    if stall_summary:
+        print(stall_summary)
+    if args.json:
+        print(json.dumps([asdict(r) for r in rows], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
