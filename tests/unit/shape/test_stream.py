@@ -119,7 +119,7 @@ async def test_frame_is_the_design_schema_serialised_once() -> None:
     frames = await frames_for(make(rig, estimator=PaperModel()), rig, [sample(7, 3)])
     frame = frames[0]
     decoded = json.loads(frame.text)
-    assert WIRE_KEYS <= decoded.keys()
+    assert decoded.keys() >= WIRE_KEYS
     assert decoded == json.loads(json.dumps(frame.wire))
     assert decoded["type"] == "shape" and decoded["seq"] == 7
     assert set(decoded["latency_us"]) == {"infer", "total"}
