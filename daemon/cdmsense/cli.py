@@ -64,12 +64,15 @@ def serve(**options: Any) -> None:
     import uvicorn
 
     from cdmsense.api.app import create_app
-    from cdmsense.api.auth import TokenError, dashboard_url
+    from cdmsense.api.auth import TokenError, dashboard_url, load_or_create_token
 
     settings = _settings(**options)
     _setup_logging(settings.log_level)
+    from cdmsense.compose import build_services
+
     try:
-        app = create_app(settings)
+        load_or_create_token(settings)  # refuse a public bind without a token before any I/O
+        app = create_app(settings, build_services(settings))
     except TokenError as exc:
         raise click.ClickException(str(exc)) from None
     token: str = app.state.token

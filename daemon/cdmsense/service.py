@@ -1,7 +1,6 @@
-"""The service: builds the daemon's parts from settings and supervises their tasks.
+"""The service: the daemon's parts in one place, and the supervisor that runs their tasks.
 
-Hardware is chosen here, once, at construction (the twin behind a pseudo-terminal, or a real
-port); nothing above or below asks whether it is simulated.
+:mod:`cdmsense.compose` builds it from settings (choosing the hardware); the API only sees it.
 """
 
 from __future__ import annotations
@@ -18,8 +17,6 @@ from cdmsense.bus import Hub
 from cdmsense.config import Settings
 from cdmsense.rig.errors import RigError
 from cdmsense.rig.link import LinkEvent, RigLink
-from cdmsense.rig.port import PortOpener
-from cdmsense.rig.serial_port import SerialPortOpener
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +39,7 @@ class Services:
     rig: RigLink
     hub: Hub = field(default_factory=Hub)
     background: list[tuple[str, BackgroundFactory]] = field(default_factory=list)
+    workers: list[tuple[str, BackgroundFactory]] = field(default_factory=list)
     store: Any = None
     trials: Any = None
     camera: Any = None
@@ -50,16 +48,31 @@ class Services:
     version: str = __version__
 
     async def run(self) -> None:
-        """Run every task until cancelled; one TaskGroup owns them all."""
+        """Run every task until cancelled, or until one of them fails.
+
+        Devices (``background``: the twin, the rig link, the camera) start first and stop last;
+        ``workers`` (trials, the shape stream, ...) start after them and stop first, so a
+        running trial can still bring its actuators back to 0 while the link is up.
+        """
+        devices = [asyncio.create_task(factory(), name=name) for name, factory in self.background]
+        devices.append(asyncio.create_task(self.rig.run(), name="rig-link"))
+        workers = [asyncio.create_task(factory(), name=name) for name, factory in self.workers]
+        workers.append(asyncio.create_task(self._configure_rig_on_connect(), name="rig-config"))
+        self.started.set()
         try:
-            async with asyncio.TaskGroup() as tg:
-                for name, factory in self.background:
-                    tg.create_task(factory(), name=name)
-                tg.create_task(self.rig.run(), name="rig-link")
-                tg.create_task(self._configure_rig_on_connect(), name="rig-config")
-                self.started.set()
+            done, _ = await asyncio.wait([*devices, *workers],
+                                         return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if not task.cancelled() and task.exception() is not None:
+                    log.error("task %s failed; stopping the daemon", task.get_name(),
+                              exc_info=task.exception())
+                    raise task.exception()  # type: ignore[misc]
+                log.error("task %s ended unexpectedly; stopping the daemon", task.get_name())
+            raise RuntimeError(f"tasks ended: {', '.join(t.get_name() for t in done)}")
         finally:
             self.started.clear()
+            await _cancel_and_wait(workers, "daemon stopping: workers first")
+            await _cancel_and_wait(devices, "daemon stopping: devices last")
 
     async def _configure_rig_on_connect(self) -> None:
         """Forward link events to the hub; set the sample rate each time the rig (re)connects."""
@@ -83,30 +96,23 @@ class Services:
         }
 
 
+async def _cancel_and_wait(tasks: list[asyncio.Task[None]], why: str) -> None:
+    """Cancel tasks we own and wait for them (bounded); their errors are logged, not raised."""
+    for task in tasks:
+        task.cancel(why)
+    if not tasks:
+        return
+    _, pending = await asyncio.wait(tasks, timeout=SHUTDOWN_TIMEOUT_S)
+    for task in pending:
+        log.error("task %s did not stop within %.0f s", task.get_name(), SHUTDOWN_TIMEOUT_S)
+    for task in tasks:
+        if task.done() and not task.cancelled() and task.exception() is not None:
+            log.error("task %s failed while stopping", task.get_name(),
+                      exc_info=task.exception())
+
+
 def _event_payload(event: LinkEvent) -> dict[str, Any]:
     return {"kind": event.kind, "detail": event.detail, "t": event.t}
-
-
-def build_services(settings: Settings) -> Services:
-    """Choose the hardware from the settings and wire the daemon's parts together."""
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
-    background: list[tuple[str, BackgroundFactory]] = []
-    opener: PortOpener
-    if settings.rig == "sim":
-        from cdmsense.sim.service import sim_rig_behind_pty
-
-        link_path, twin_run = sim_rig_behind_pty(settings.data_dir / "sim-rig.tty",
-                                                 seed=settings.sim_seed,
-                                                 time_scale=settings.sim_time_scale)
-
-        async def run_twin() -> None:
-            await twin_run()
-
-        background.append(("sim-rig", run_twin))
-        opener = SerialPortOpener(str(link_path), settings.baudrate)
-    else:
-        opener = SerialPortOpener(settings.rig, settings.baudrate)
-    return Services(settings=settings, rig=RigLink(opener), background=background)
 
 
 async def supervise(services: Services) -> asyncio.Task[None]:

@@ -139,12 +139,13 @@ def test_token_never_appears_in_logs(daemon: DaemonProcess) -> None:
 def test_remote_bind_requires_the_token_for_everything_but_health(tmp_path: Path) -> None:
     # Built in-process (no socket bound off loopback): the guard is part of the app.
     from cdmsense.api.app import create_app
+    from cdmsense.compose import build_services
     from cdmsense.config import Settings
 
     token = "remote-token-0123456789abcdef"
     settings = Settings(host="0.0.0.0", data_dir=tmp_path, token=token, rig="/nonexistent",
                         allowed_hosts=["testserver"])
-    app = create_app(settings)
+    app = create_app(settings, build_services(settings))
 
     async def probe() -> None:
         transport = httpx.ASGITransport(app=app)

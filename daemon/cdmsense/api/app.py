@@ -7,7 +7,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Annotated
 
-from fastapi import FastAPI, Query
+from fastapi import APIRouter, FastAPI, Query
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.trustedhost import TrustedHostMiddleware
@@ -18,7 +18,7 @@ from cdmsense.api.auth import COOKIE_NAME, allowed_hosts, load_or_create_token, 
 from cdmsense.api.guards import BodySizeLimit, RemoteTokenGuard
 from cdmsense.api.metrics import build_registry
 from cdmsense.config import Settings
-from cdmsense.service import Services, build_services, shutdown, supervise
+from cdmsense.service import Services, shutdown, supervise
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +29,9 @@ token (`Authorization: Bearer <token>`); units are in the field names and descri
 """
 
 
-def create_app(settings: Settings, services: Services | None = None) -> FastAPI:
-    """Build the app; its lifespan starts and stops every task of ``services``."""
+def create_app(settings: Settings, services: Services) -> FastAPI:
+    """Build the app around ``services``; its lifespan starts and stops every task of them."""
     token = load_or_create_token(settings)
-    services = services or build_services(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -79,11 +78,11 @@ def create_app(settings: Settings, services: Services | None = None) -> FastAPI:
     return app
 
 
-def _optional_routers() -> list[object]:
+def _optional_routers() -> list[APIRouter]:
     """Routers of the parts that are present in this build (trials, camera, models, shape)."""
     import importlib
 
-    found = []
+    found: list[APIRouter] = []
     for name in ("trials", "campaigns", "camera", "calibration", "models", "shape"):
         try:
             module = importlib.import_module(f"cdmsense.api.{name}")
