@@ -10,7 +10,6 @@ import asyncio
 import os
 import signal
 import sqlite3
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -70,25 +69,25 @@ def committed_rows(db: Path) -> int:
 
 async def test_kill_9_mid_trial_keeps_every_committed_row(tmp_path: Path) -> None:
     db = tmp_path / DB_FILENAME
-    child = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(tmp_path), SPEC.model_dump_json()],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    child = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", CHILD, str(tmp_path), SPEC.model_dump_json(),
+        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
     try:
         deadline = time.monotonic() + 30
         seen = 0
         while seen < 15:
-            assert child.poll() is None, child.communicate()[0]
+            if child.returncode is not None:
+                assert child.stderr is not None
+                pytest.fail(f"the child exited early: {(await child.stderr.read()).decode()}")
             assert time.monotonic() < deadline, "the child never committed 15 rows"
             await asyncio.sleep(0.02)
             seen = committed_rows(db)
         os.kill(child.pid, signal.SIGKILL)
-        child.wait(10)
+        await asyncio.wait_for(child.wait(), 10)
     finally:
-        if child.poll() is None:
+        if child.returncode is None:
             child.kill()
-            child.wait(10)
-        if child.stdout is not None:
-            child.stdout.close()
+            await child.wait()
     assert child.returncode == -signal.SIGKILL
 
     store = Store.open(tmp_path)
