@@ -197,7 +197,8 @@ async def test_a_pulled_cable_pauses_and_resumes_with_no_duplicate_or_missing_ro
 
 async def test_a_done_that_never_comes_fails_after_retries(tmp_path: Path) -> None:
     # Real time: a 10-step move takes 25 ms, far beyond the 2 ms this runner waits for DONE.
-    config = RunnerConfig(move_timeout_s=0.002, move_retries=2, link_backoff_s=0.02)
+    config = RunnerConfig(move_timeout_s=0.002, move_retries=2, link_backoff_s=0.02,
+                          section_depths_mm=(0.2,) * 5)  # the racks start at 0: a short slide
     async with bench(tmp_path, scale=1.0, config=config) as b:
         record = b.manager.submit(TrialSpec(section=1, **{**SMALL, "settle_s": 0.0}))
         done = await b.manager.wait_trial(record.id, timeout_s=20)
@@ -351,3 +352,44 @@ async def test_a_campaign_pauses_resumes_and_aborts(tmp_path: Path) -> None:
         states = [t.state for t in b.store.trials(campaign_id=campaign.id)]
         assert states == ["completed", "aborted", "aborted"]
         assert b.twin.world.actuator_steps() == (0, 0)
+
+
+async def test_without_auto_resume_a_dropped_link_waits_for_resume(tmp_path: Path) -> None:
+    config = RunnerConfig(auto_resume=False, link_backoff_s=0.02)
+    async with bench(tmp_path, config=config) as b:
+        spec = TrialSpec(section=1, **SMALL)
+        record = b.manager.submit(spec)
+        await wait_rows(b, record.id, 5)
+        b.twin.opener.unplug()
+        await wait_state(b, record.id, "paused")
+        b.twin.opener.replug()
+        await b.link.wait_connected(5)
+        await asyncio.sleep(0.2)
+        assert b.manager.trial(record.id).state == "paused"
+        b.manager.resume(record.id)
+        done = await b.manager.wait_trial(record.id, timeout_s=30)
+        assert done.state == "completed"
+        assert_contiguous(b, record.id, spec)
+
+
+async def test_sim_dataset_writes_the_archive_and_its_csvs(tmp_path: Path) -> None:
+    from cdmsense.trials.simdataset import sim_dataset
+
+    spec = CampaignSpec(sections=[1, 5], repeats=1, direction="both", max_steps=40,
+                        settle_s=0.2, samples_per_step=4, frames_per_step=3)
+    out = tmp_path / "dataset"
+    archive = await sim_dataset(out, 11, spec, time_scale=SCALE)
+    assert archive == out / "cdmsense-dataset-seed11.zip" and archive.is_file()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["twin"]["seed"] == 11 and manifest["rig"]["kind"] == "digital twin"
+    assert manifest["firmware"]["name"] == "CDMSense-Twin"
+    assert manifest["total_rows"] == 2 * 18
+    papers = sorted((out / "paper").glob("*.csv"))
+    assert [p.name for p in papers] == ["01_s1_r1_trial1.csv", "02_s5_r1_trial2.csv"]
+    for path in papers:
+        lines = list(csv.reader(io.StringIO(path.read_text())))
+        assert len(lines) == 19 and {len(line) for line in lines} == {14}
+        assert all(cell != "" for line in lines[1:] for cell in line)  # ground truth present
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        assert manifest["sha256"][f"paper/{path.name}"] == digest
+    assert len(list((out / "full").glob("*.csv"))) == 2
