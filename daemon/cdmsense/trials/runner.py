@@ -85,7 +85,7 @@ class RunnerConfig:
     return_timeout_s: float = 30.0
     positioned_samples: int = 5
     link_backoff_s: float = 0.2
-    shutdown_timeout_s: float = 10.0
+    shutdown_timeout_s: float = 4.5  # inside the supervisor's 5 s for workers
 
     @classmethod
     def from_settings(cls, settings: TrialSettings, **overrides: Any) -> RunnerConfig:
