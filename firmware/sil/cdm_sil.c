@@ -73,6 +73,7 @@ static size_t to_pty_len;
 static uint8_t from_pty[BUF_SIZE];
 static size_t from_pty_len, from_pty_done;
 static int uart_xon = 1;
+static int host_present, reset_on_open;
 static avr_irq_t *uart_in_irq;
 static uint64_t pty_dropped;
 
@@ -235,9 +236,10 @@ static void pty_open(void)
 	if (!name)
 		die("ptsname: %s", strerror(errno));
 	snprintf(pty_path, sizeof(pty_path), "%s", name);
-	/* Keep the slave open so the master never sees EIO between host sessions, and make it raw:
-	 * with the default cooked mode the line discipline would echo the firmware's output back
-	 * into the firmware. A host opening the port sets its own termios anyway. */
+	/* Make the line raw once (a pty keeps its termios while the master is open): in the default
+	 * cooked mode the line discipline would echo the firmware's output back into the firmware
+	 * until a host sets its own termios. Then close it again, so that POLLHUP on the master says
+	 * whether a host has the port open. */
 	pty_slave = open(pty_path, O_RDWR | O_NOCTTY);
 	if (pty_slave < 0)
 		die("cannot open %s: %s", pty_path, strerror(errno));
@@ -247,6 +249,8 @@ static void pty_open(void)
 	cfsetispeed(&t, B115200);
 	cfsetospeed(&t, B115200);
 	tcsetattr(pty_slave, TCSANOW, &t);
+	close(pty_slave);
+	pty_slave = -1;
 	fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
 	if (link_path) {
 		unlink(link_path);
@@ -255,8 +259,24 @@ static void pty_open(void)
 	}
 }
 
+static void reset_board(void);
+
 static void pty_service(void)
 {
+	/* Like a board's USB serial bridge, send nothing while no host has the port open, so that a
+	 * host never starts with stale lines; with --reset-on-open, opening the port resets the
+	 * MCU as DTR does on a real Mega. */
+	struct pollfd pfd = {.fd = pty_master, .events = POLLIN};
+	int present = poll(&pfd, 1, 0) >= 0 && !(pfd.revents & POLLHUP);
+	if (present && !host_present) {
+		if (reset_on_open)
+			reset_board();
+	}
+	host_present = present;
+	if (!present) {
+		to_pty_len = 0;
+		return;
+	}
 	if (to_pty_len > 0) {
 		ssize_t n = write(pty_master, to_pty, to_pty_len);
 		if (n > 0) {
@@ -450,6 +470,15 @@ static void apply_inputs(void)
 		encoder_drive(&enc[i]);
 }
 
+/* simavr polls a low INTn pin every cycle for level triggering, even when the firmware set the
+ * pin for edges (CHANGE): a 10x slowdown with an encoder line resting low. avr_reset() restores
+ * the strict default, so this is done after every reset too. */
+static void relax_level_triggers(void)
+{
+	for (int i = 0; i < 8; i++)
+		avr_extint_set_strict_lvl_trig(avr, (uint8_t)i, 0);
+}
+
 static void start_timers(void)
 {
 	avr_cycle_timer_register(avr, edge_cycles, encoder_tick, NULL);
@@ -463,6 +492,7 @@ static void pca_power_on(void);
 static void reset_board(void)
 {
 	avr_reset(avr); /* also clears every cycle timer */
+	relax_level_triggers();
 	start_timers();
 	pca_power_on();
 	for (int i = 0; i < n_driven; i++)
@@ -591,10 +621,11 @@ static void quiet_logger(avr_t *a, const int level, const char *format, va_list 
 
 static void usage(void)
 {
-	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--tick-us N] FIRMWARE.elf\n"
+	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--reset-on-open]\n               [--tick-us N] FIRMWARE.elf\n"
 			"  --speed X    simulated seconds per real second (default 1; 0: no throttle)\n"
 			"  --link PATH  also make PATH a symlink to the pseudo-terminal\n"
 			"  --edge-hz N  fastest quadrature edge rate generated (default 20000)\n"
+			"  --reset-on-open  reset the MCU when a host opens the pty (DTR on a Mega)\n"
 			"  --lockstep   pause after each step pulse until the model answers `sync`\n"
 			"  --tick-us N  report the simulated time every N us (default 5000; 0: never)\n");
 	exit(2);
@@ -610,16 +641,18 @@ int main(int argc, char **argv)
 					     {"edge-hz", required_argument, 0, 'e'},
 					     {"tick-us", required_argument, 0, 't'},
 					     {"lockstep", no_argument, 0, 'k'},
+					     {"reset-on-open", no_argument, 0, 'r'},
 					     {"help", no_argument, 0, 'h'},
 					     {0, 0, 0, 0}};
 	int c;
-	while ((c = getopt_long(argc, argv, "s:l:e:t:kh", opts, NULL)) != -1) {
+	while ((c = getopt_long(argc, argv, "s:l:e:t:krh", opts, NULL)) != -1) {
 		switch (c) {
 		case 's': speed = atof(optarg); break;
 		case 'l': link_path = optarg; break;
 		case 'e': edge_hz = atol(optarg); break;
 		case 't': tick_us = atol(optarg); break;
 		case 'k': lockstep = 1; break;
+		case 'r': reset_on_open = 1; break;
 		default: usage();
 		}
 	}
@@ -669,10 +702,7 @@ int main(int argc, char **argv)
 		enc[i].pin_b = SIL_ENC_B[i];
 		enc[i].reported = 1;
 	}
-	/* simavr polls a low INTn pin every cycle for level triggering, even when the firmware
-	 * configured the pin for edges (CHANGE): a 10x slowdown with an encoder line resting low. */
-	for (int i = 0; i < 8; i++)
-		avr_extint_set_strict_lvl_trig(avr, (uint8_t)i, 0);
+	relax_level_triggers();
 	apply_inputs();
 	drive_pin(SIL_ESTOP, 0); /* e-stop contact closed */
 	edge_cycles = F_CPU_HZ / (unsigned long)edge_hz;

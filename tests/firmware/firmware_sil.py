@@ -207,6 +207,7 @@ class SilRig:
         *,
         speed: float = 1.0,
         link: Path | None = None,
+        reset_on_open: bool = True,
     ) -> None:
         self.variant = variant
         self.elf = elf_path(variant)
@@ -215,9 +216,12 @@ class SilRig:
         )
         self._speed = speed
         self._link = link
+        self._reset_on_open = reset_on_open
         self._proc: subprocess.Popen[str] | None = None
         self._reader: threading.Thread | None = None
-        self._lock = threading.Lock()  # guards _state and writes to the harness
+        # Guards _state and writes to the harness; re-entrant so wait() predicates may use the
+        # public accessors.
+        self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._state = _State()
         self._sent_mv: list[int | None] = [None, None]
@@ -231,6 +235,8 @@ class SilRig:
         cmd = [str(HARNESS), "--speed", str(self._speed), "--lockstep"]
         if self._link is not None:
             cmd += ["--link", str(self._link)]
+        if self._reset_on_open:
+            cmd.append("--reset-on-open")  # as DTR resets a real Mega when its port is opened
         self._proc = subprocess.Popen(
             [*cmd, str(self.elf)],
             stdin=subprocess.PIPE,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import pytest
@@ -25,12 +26,21 @@ def test_hello_protocol_1(sil_rig: SilRig) -> None:
         host.latest_sample()
         # Everything the firmware said decodes with the host's decoder and its CRCs hold.
         assert not [e for e in host.errors if e.kind == "crc"]
-    # The boot banner, straight from the UART tap: HELLO then EVT RESET.
-    boot = [t.line for t in sil_rig.tap()[:2]]
-    assert [proto.LineDecoder().feed(line.encode() + b"\n")[0] for line in boot] == [
-        proto.Hello("cdm_rig", "1.0.0", 1, ()),
-        proto.Event("RESET", "POR"),
-    ]
+    # The boot banner, straight from the UART tap: HELLO then EVT RESET (opening the port reset
+    # the board, as DTR does, so this may be the second boot, with the positions kept).
+    boot = [proto.LineDecoder().feed(t.line.encode() + b"\n")[0] for t in sil_rig.tap()[:4]]
+    banners = list(itertools.pairwise(boot))
+    assert (proto.Hello("cdm_rig", "1.0.0", 1, ()), proto.Event("RESET", "NONE_KEPT")) in banners
+
+
+def test_cold_boot_banner(firmware_built: None) -> None:
+    with SilRig("stepdir", StandIn(), reset_on_open=False) as rig:
+        rig.wait(lambda: len(rig.tap()) >= 2, 5.0, "the boot banner")
+        assert [t.line for t in rig.tap()[:2]] == [
+            proto.frame("HELLO,cdm_rig,1.0.0,1").decode().strip(),
+            proto.frame("EVT,RESET,POR").decode().strip(),
+        ]
+        assert rig.tap()[1].t_s < 0.01  # at once, before the first sample
 
 
 def test_slide_capability_and_hello_again(sil_rig_slide: SilRig) -> None:
@@ -39,7 +49,7 @@ def test_slide_capability_and_hello_again(sil_rig_slide: SilRig) -> None:
 
 
 def test_every_line_carries_a_valid_crc(sil_rig: SilRig, host: HostLink) -> None:
-    host.keepalive_wait(0.5)
+    host.keepalive_wait(0.8)
     tapped = sil_rig.tap()
     assert len(tapped) > 5
     decoder = proto.LineDecoder("device")
