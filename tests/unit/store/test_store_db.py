@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sqlite3
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -76,7 +77,8 @@ def test_rows_round_trip_and_are_keyed_by_index(tmp_path: Path) -> None:
             store.insert_row(make_row(tid, 1))
         rows = store.rows(tid)
         assert [r.index for r in rows] == [0, 1]
-        assert rows[0] == make_row(tid, 0) or math.isnan(rows[0].r_r_sd)
+        assert math.isnan(rows[0].r_r_sd)  # NaN is stored as NULL and comes back as NaN
+        assert replace(rows[0], r_r_sd=0.0) == replace(make_row(tid, 0), r_r_sd=0.0)
         assert rows[0].joints_mm == make_row(tid, 0).joints_mm
         assert rows[1].joints_mm is None and rows[1].flags == ("no_camera",)
         assert store.next_index(tid) == 2 and store.row_count(tid) == 2
@@ -140,3 +142,4 @@ def test_models_and_reader_connection(tmp_path: Path) -> None:
         reader.close()
     finally:
         store.close()
+
