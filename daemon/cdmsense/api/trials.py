@@ -10,7 +10,7 @@ from fastapi.responses import Response
 
 from cdmsense.api.deps import ServicesDep, TokenDep
 from cdmsense.service import Services
-from cdmsense.store import to_csv
+from cdmsense.store import Layout, read_rows, to_csv
 from cdmsense.trials import InvalidTransition, TrialManager, TrialSpec, UnknownTrial
 from cdmsense.trials.runner import row_payload
 
@@ -37,6 +37,15 @@ def trial_call_error(exc: UnknownTrial | InvalidTransition) -> HTTPException:
     if isinstance(exc, UnknownTrial):
         return HTTPException(status.HTTP_404_NOT_FOUND, str(exc).strip("'\""))
     return HTTPException(status.HTTP_409_CONFLICT, str(exc))
+
+
+def _export(manager: TrialManager, trial_id: int, layout: Layout) -> str:
+    """In a worker thread, on its own read connection: the runner's writes never wait on it."""
+    conn = manager.store.reader()
+    try:
+        return to_csv(read_rows(conn, trial_id), layout)
+    finally:
+        conn.close()
 
 
 def router() -> APIRouter:
@@ -113,7 +122,7 @@ def router() -> APIRouter:
             manager.trial(trial_id)
         except UnknownTrial as exc:
             raise trial_call_error(exc) from exc
-        text = await asyncio.to_thread(lambda: to_csv(manager.store.rows(trial_id), layout))
+        text = await asyncio.to_thread(_export, manager, trial_id, layout)
         return Response(text, media_type="text/csv", headers={
             "Content-Disposition": f'attachment; filename="trial-{trial_id}-{layout}.csv"'})
 

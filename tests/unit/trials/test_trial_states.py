@@ -58,3 +58,15 @@ def test_every_state_is_reachable_from_queued_and_every_live_state_can_end() -> 
     assert seen == set(S)
     for state in set(S) - END_STATES:
         assert any(src == state and dst in END_STATES for (src, _), dst in TRANSITIONS.items())
+
+
+def test_the_module_docstring_table_is_the_table() -> None:
+    import cdmsense.trials.states as states
+
+    doc = states.__doc__ or ""
+    written = set()
+    for line in doc.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0] in set(S) and parts[2] in set(S):
+            written.add((S(parts[0]), parts[1], S(parts[2])))
+    assert written == {(src, event, dst) for (src, event), dst in TRANSITIONS.items()}
