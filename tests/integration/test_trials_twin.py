@@ -393,3 +393,24 @@ async def test_sim_dataset_writes_the_archive_and_its_csvs(tmp_path: Path) -> No
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         assert manifest["sha256"][f"paper/{path.name}"] == digest
     assert len(list((out / "full").glob("*.csv"))) == 2
+
+
+async def test_a_resume_in_the_straighten_phase_comes_down_from_the_peak(
+        tmp_path: Path) -> None:
+    spec = TrialSpec(section=1, **SMALL)  # rows 21..40 straighten
+    async with bench(tmp_path) as b:
+        record = b.manager.submit(spec)
+        await wait_rows(b, record.id, 24)
+        await b.manager.stop()
+        assert b.manager.trial(record.id).state == "interrupted"
+        kept = b.store.row_count(record.id)
+        assert 21 < kept < 41  # stopped in the straighten phase
+        samples = b.link.subscribe_samples(100_000)
+        b.manager.resume(record.id)
+        await b.manager.start()
+        done = await b.manager.wait_trial(record.id, timeout_s=30)
+        seen = [samples.get_nowait().ma for _ in range(samples.pending())]
+        samples.close()
+        assert done.state == "completed"
+        assert_contiguous(b, record.id, spec)
+        assert max(seen) == 200  # it went back up to the peak before coming down again
