@@ -21,6 +21,7 @@ const chart = new StripChart($("#trace-canvas"), [
 $("#trace-window").addEventListener("change", (e) => chart.setWindow(Number(e.target.value)));
 
 let frames = 0;
+let streamOpen = false;
 const shapeSocket = new LiveSocket("/ws/shape", {
   onMessage(frame) {
     if (frame.type !== "shape") return;
@@ -33,6 +34,8 @@ const shapeSocket = new LiveSocket("/ws/shape", {
     }
   },
   onState(st, info) {
+    streamOpen = st === "open";
+    shapeView.setLive(streamOpen);
     if (st === "open") setBadge("#badge-stream", "ok", "stream live");
     else if (st === "connecting") setBadge("#badge-stream", "warn", "stream connecting");
     else setBadge("#badge-stream", "bad", `stream down · retry in ${info.retryInS.toFixed(1)} s`);
@@ -43,7 +46,7 @@ const shapeSocket = new LiveSocket("/ws/shape", {
 setInterval(() => {
   const f = shapeView.frame;
   if (!f) return;
-  setBadge("#badge-stream", "ok", `stream ${shapeView.rateHz.toFixed(0)} Hz`);
+  if (streamOpen) setBadge("#badge-stream", "ok", `stream ${shapeView.rateHz.toFixed(0)} Hz`);
   setText("#shape-readout", `tip ${f.tip_deg >= 0 ? "+" : ""}${f.tip_deg.toFixed(1)}° · section ${f.section ?? "–"} · infer ${f.latency_us.infer.toFixed(0)} µs`);
   const body = $("#joint-table tbody");
   const rows = [];

@@ -10,8 +10,9 @@ const esc = (s) => String(s ?? "").replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<
 export function tableOne(model) {
   const m = model.metrics || model.meta?.metrics || model.sidecar?.metrics || {};
   const pick = (...names) => { for (const n of names) if (m[n] != null) return m[n]; return null; };
-  let mean = pick("per_joint_mean_mm", "joint_mean_mm", "mean_mm_per_joint", "per_joint_mean");
-  let se = pick("per_joint_se_mm", "joint_se_mm", "se_mm_per_joint", "per_joint_se");
+  const arr = (v) => (Array.isArray(v) ? v : null);
+  let mean = arr(pick("mean_mm")) || pick("per_joint_mean_mm", "joint_mean_mm", "per_joint_mean");
+  let se = arr(pick("se_mm")) || pick("per_joint_se_mm", "joint_se_mm", "per_joint_se");
   const joints = pick("per_joint", "joints");
   if (!mean && Array.isArray(joints)) {
     mean = joints.map((j) => j.mean_mm ?? j.mean);
@@ -19,7 +20,8 @@ export function tableOne(model) {
   }
   return {
     mean: Array.isArray(mean) ? mean : null, se: Array.isArray(se) ? se : null,
-    total: pick("mean_mm", "total_mean_mm", "mean_error_mm"), totalSe: pick("se_mm", "total_se_mm"),
+    total: pick("total_mean_mm", "mean_error_mm") ?? (arr(m.mean_mm) ? null : m.mean_mm),
+    totalSe: pick("total_se_mm") ?? (arr(m.se_mm) ? null : m.se_mm),
     r2: pick("r2", "R2", "r_squared"),
   };
 }
@@ -38,6 +40,7 @@ export class ModelsPanel {
       data = await get("/api/models");
     } catch (err) {
       if (err.notAvailable) markUnavailable(this.panel);
+      else if (err.status === 503) markUnavailable(this.panel, `Models: ${err.message}.`);
       else this.message(describe(err), "bad");
       return;
     }
@@ -51,9 +54,9 @@ export class ModelsPanel {
         const t = tableOne(m);
         const active = m.name === activeName;
         return `<tr class="${active ? "active" : ""}"><td>${esc(m.name)}</td>` +
-          `<td class="small">${esc(m.dataset?.name ?? m.dataset ?? m.meta?.dataset?.name ?? "")}</td>` +
+          `<td class="small">${esc(m.ok === false ? `broken: ${m.error}` : [m.variant, m.dataset?.source].filter(Boolean).join(" · "))}</td>` +
           `<td>${num(t.total, 3)}</td><td>${num(t.r2, 4)}</td>` +
-          `<td>${active ? '<span class="muted">active</span>' : `<button type="button" data-activate="${esc(m.name)}">Activate</button>`}</td></tr>`;
+          `<td>${active ? '<span class="muted">active</span>' : m.ok === false ? "" : `<button type="button" data-activate="${esc(m.name)}">Activate</button>`}</td></tr>`;
       }).join("");
       for (const btn of body.querySelectorAll("[data-activate]")) {
         btn.addEventListener("click", () => this.activate(btn.dataset.activate));

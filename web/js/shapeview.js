@@ -14,6 +14,7 @@ export class ShapeView {
     this.canvas = canvas;
     this.ctx = canvas.getContext("2d");
     this.frame = null;
+    this.live = false;
     this.dirty = true;
     this.rateHz = 0;
     this.arrivals = [];
@@ -22,6 +23,11 @@ export class ShapeView {
     new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
     const loop = () => { if (this.dirty) this.draw(); requestAnimationFrame(loop); };
     requestAnimationFrame(loop);
+  }
+
+  /** Whether the stream is up; a dead stream greys the last frame out. */
+  setLive(live) {
+    if (this.live !== live) { this.live = live; this.dirty = true; }
   }
 
   update(frame) {
@@ -143,6 +149,12 @@ export class ShapeView {
     }
     if (curve.length > 1) this.drawTip(L, curve[curve.length - 1], f.tip_deg);
     this.drawLegend(L, f);
+    if (!this.live) {
+      ctx.fillStyle = "rgba(11,16,21,0.6)";
+      ctx.fillRect(0, 0, L.w, L.h);
+      this.caption(L, "stream down: showing the last frame received; reconnecting …");
+      return;
+    }
     if (!joints.length) this.caption(L, f.model === false
       ? "no joint estimates: no model loaded and no camera" : "no joint estimates yet");
   }

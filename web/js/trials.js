@@ -24,11 +24,11 @@ export class TrialsPanel {
     this.hintRows();
   }
 
-  unavailable() {
+  unavailable(text) {
     this.available = false;
-    markUnavailable(this.panel);
+    markUnavailable(this.panel, text);
     const note = $("#panel-rows .table-scroll");
-    note.insertAdjacentHTML("beforebegin", '<div class="na">Trial rows are not available in this build.</div>');
+    note.insertAdjacentHTML("beforebegin", `<div class="na">${text ? "No trial manager in this daemon." : "Trial rows are not available in this build."}</div>`);
     note.classList.add("hidden");
   }
 
@@ -40,6 +40,7 @@ export class TrialsPanel {
       if (last) await this.show(last.id);
     } catch (err) {
       if (err.notAvailable) this.unavailable();
+      else if (err.status === 503) this.unavailable(`Trials: ${err.message}.`);
     }
   }
 
@@ -62,15 +63,12 @@ export class TrialsPanel {
     } else setText("#trial-rows-hint", "");
   }
 
+  /** Only what the server cannot say per field (an empty box); the ranges are the server's. */
   validate(s) {
     const e = {};
-    const int = (v) => Number.isInteger(v);
-    if (!int(s.max_steps) || s.max_steps < 10 || s.max_steps > 1440) e.max_steps = "a whole number of steps in 10 … 1440";
-    if (!int(s.increment) || s.increment < 1 || s.increment > 100) e.increment = "a whole number in 1 … 100";
-    else if (!e.max_steps && s.max_steps % s.increment) e.max_steps = `must be a multiple of the increment (${s.increment})`;
-    if (s.settle_s == null || Number.isNaN(s.settle_s) || s.settle_s < 0 || s.settle_s > 10) e.settle_s = "seconds in 0 … 10";
-    if (!int(s.samples_per_step) || s.samples_per_step < 1 || s.samples_per_step > 200) e.samples_per_step = "a whole number in 1 … 200";
-    if (!int(s.frames_per_step) || s.frames_per_step < 0 || s.frames_per_step > 30) e.frames_per_step = "a whole number in 0 … 30";
+    for (const k of ["max_steps", "increment", "settle_s", "samples_per_step", "frames_per_step"]) {
+      if (s[k] == null || Number.isNaN(s[k])) e[k] = "enter a number";
+    }
     return e;
   }
 
@@ -231,6 +229,7 @@ export class CampaignPanel {
       if (last) await this.refresh(last.id);
     } catch (err) {
       if (err.notAvailable) markUnavailable(this.panel);
+      else if (err.status === 503) markUnavailable(this.panel, `Campaigns: ${err.message}.`);
     }
   }
 

@@ -22,9 +22,12 @@ export function toast(text, bad = false) {
 }
 
 /** Show the panel's "not available in this build" note instead of its body. */
-export function markUnavailable(panel) {
+export function markUnavailable(panel, text) {
   panel.classList.add("unavailable");
-  panel.querySelector(".na")?.classList.remove("hidden");
+  const na = panel.querySelector(".na");
+  if (!na) return;
+  if (text) na.textContent = text;
+  na.classList.remove("hidden");
 }
 
 export function showFieldErrors(form, errors) {

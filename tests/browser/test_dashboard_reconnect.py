@@ -1,0 +1,33 @@
+"""The page says when the daemon is unreachable, and comes back by itself when it returns."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from playwright.async_api import Browser
+
+from support.daemon import running_daemon, wait_until
+
+from .conftest import free_port, open_dashboard, rig_ready
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+async def test_daemon_restart_banner_and_reconnect(browser: Browser, tmp_path: Path) -> None:
+    port = free_port()
+    with running_daemon(tmp_path, "--rig", "sim", "--port", str(port)) as first:
+        assert wait_until(lambda: rig_ready(first), 15)
+        page = await open_dashboard(browser, first)
+        assert await page.locator("#banner.hidden").count() == 1
+    # The daemon is gone: the banner says so and the stream badge counts down its retry.
+    await page.wait_for_selector("#banner:not(.hidden)", timeout=10000)
+    assert "unreachable" in await page.locator("#banner").inner_text()
+    await page.wait_for_selector("#badge-stream.bad", timeout=10000)
+    frames_down = await page.evaluate("window.cdmsense.frames")
+    with running_daemon(tmp_path, "--rig", "sim", "--port", str(port)) as second:
+        assert wait_until(lambda: rig_ready(second), 15)
+        await page.wait_for_selector("#banner.hidden", state="attached", timeout=20000)
+        await page.wait_for_function(f"window.cdmsense.frames > {frames_down + 10}",
+                                     timeout=30000)
+        await page.wait_for_selector("#badge-stream.ok", timeout=10000)

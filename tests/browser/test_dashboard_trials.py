@@ -1,0 +1,82 @@
+"""Trials from the dashboard: the form, progress to 100 %, rows, pause/resume/abort, screenshot."""
+
+from __future__ import annotations
+
+import pytest
+from playwright.async_api import Browser, Page
+
+from support.daemon import DaemonProcess
+
+from .conftest import DOCS_IMG, open_dashboard, rest, trials_available
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+@pytest.fixture(autouse=True)
+def _needs_trials(daemon: DaemonProcess) -> None:
+    reason = trials_available(daemon)
+    if reason is not None:
+        pytest.skip(reason)
+
+
+async def fill_trial(page: Page, *, max_steps: int, settle_s: float = 0.0, label: str = "") -> None:
+    form = "#trial-form"
+    await page.select_option(f"{form} select[name=section]", "3")
+    await page.select_option(f"{form} select[name=direction]", "positive")
+    await page.fill(f"{form} input[name=max_steps]", str(max_steps))
+    await page.fill(f"{form} input[name=increment]", "10")
+    await page.fill(f"{form} input[name=settle_s]", str(settle_s))
+    await page.fill(f"{form} input[name=samples_per_step]", "2")
+    await page.fill(f"{form} input[name=frames_per_step]", "0")
+    await page.fill(f"{form} input[name=label]", label)
+
+
+async def start_trial(page: Page) -> int:
+    async with page.expect_response("**/api/trials") as answer:
+        await page.click("#trial-start")
+    response = await answer.value
+    assert response.status == 201, await response.text()
+    trial_id: int = (await response.json())["id"]
+    return trial_id
+
+
+async def test_short_trial_reaches_100_percent_and_its_rows_appear(
+        browser: Browser, daemon: DaemonProcess) -> None:
+    page = await open_dashboard(browser, daemon)
+    await fill_trial(page, max_steps=20, label="browser short")
+    trial_id = await start_trial(page)
+    await page.wait_for_function(
+        "document.querySelector('#trial-progress-text').textContent.includes('100%')",
+        timeout=60000)
+    await page.wait_for_selector("#trial-state.completed", timeout=30000)
+    assert await page.locator("#rows-table tbody tr").count() == 5  # 0,10,20 then 10,0
+    csv = page.locator("#trial-csv-paper")
+    assert await csv.get_attribute("href") == f"/api/trials/{trial_id}/csv?layout=paper"
+    assert "disabled" not in (await csv.get_attribute("class") or "")
+    url = f"{daemon.base_url}/api/trials/{trial_id}/csv?layout=paper"
+    text = await (await page.request.get(url)).text()
+    assert text.splitlines()[0].startswith("E_L,E_R,R_L,R_R,x1,y1")
+
+
+async def test_pause_resume_abort_and_the_screenshot(browser: Browser,
+                                                     daemon: DaemonProcess) -> None:
+    page = await open_dashboard(browser, daemon, viewport={"width": 1600, "height": 1200})
+    await fill_trial(page, max_steps=400, settle_s=0.05, label="paper protocol, section 3")
+    trial_id = await start_trial(page)
+    await page.wait_for_selector("#trial-state.running", timeout=30000)
+    await page.wait_for_function("document.querySelectorAll('#rows-table tbody tr').length >= 12",
+                                 timeout=60000)
+    await page.wait_for_selector("#toast.hidden", state="attached", timeout=10000)
+    DOCS_IMG.mkdir(parents=True, exist_ok=True)
+    await page.screenshot(path=str(DOCS_IMG / "dashboard.png"), full_page=True)
+    await page.click("#trial-pause")
+    await page.wait_for_selector("#trial-state.paused", timeout=30000)
+    rows_paused = await page.locator("#rows-table tbody tr").count()
+    await page.wait_for_timeout(1500)
+    assert await page.locator("#rows-table tbody tr").count() <= rows_paused + 1
+    await page.click("#trial-resume")
+    await page.wait_for_selector("#trial-state.running", timeout=30000)
+    await page.click("#trial-abort")
+    await page.wait_for_selector("#trial-state.aborted", timeout=60000)
+    state = rest(daemon, "GET", f"/api/trials/{trial_id}").json()
+    assert state["state"] == "aborted" and state["reason"]
