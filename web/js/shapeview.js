@@ -117,9 +117,9 @@ export class ShapeView {
       for (const t of truth) {
         const [px, py] = L.px(t[0], t[1]);
         ctx.beginPath();
-        ctx.arc(px, py, 7 * L.dpr, 0, 2 * Math.PI);
+        ctx.arc(px, py, 11 * L.dpr, 0, 2 * Math.PI);
         ctx.strokeStyle = c.truth;
-        ctx.lineWidth = 2 * L.dpr;
+        ctx.lineWidth = 1.5 * L.dpr;
         ctx.stroke();
       }
     }
@@ -128,20 +128,19 @@ export class ShapeView {
     ctx.textBaseline = "middle";
     for (const j of joints) {
       const [px, py] = L.px(j.x, j.y);
-      const fresh = Math.max(0.35, 1 - j.age_ms / STALE_MS);
-      ctx.globalAlpha = fresh;
-      ctx.fillStyle = j.source === "camera" ? c.truth : c.accent;
+      // Older estimates fade toward grey (the sliding sensor refreshes one joint at a time).
+      const stale = j.age_ms > STALE_MS;
+      ctx.fillStyle = j.source === "camera" ? (stale ? "#9a8456" : c.truth) : (stale ? "#6d86a3" : c.accent);
       this.dot(px, py, 8 * L.dpr);
       ctx.fillStyle = "#0b1015";
       ctx.fillText(String(j.n), px, py + 0.5);
-      ctx.globalAlpha = 1;
     }
     if (f.section && f.model) {
       const j = joints.find((q) => q.n === f.section);
       if (j) {
         const [px, py] = L.px(j.x, j.y);
         ctx.beginPath();
-        ctx.arc(px, py, 12 * L.dpr, 0, 2 * Math.PI);
+        ctx.arc(px, py, 14 * L.dpr, 0, 2 * Math.PI);
         ctx.strokeStyle = c.good;
         ctx.lineWidth = 1.5 * L.dpr;
         ctx.stroke();
