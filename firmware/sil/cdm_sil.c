@@ -74,6 +74,9 @@ static uint8_t from_pty[BUF_SIZE];
 static size_t from_pty_len, from_pty_done;
 static int uart_xon = 1;
 static int host_present, reset_on_open;
+static uint64_t hold_until_ns; /* in reset after a host opened the port: the bootloader's time */
+#define BOOTLOADER_HOLD_NS 100000000ULL
+static uint64_t now_ns(void);
 static avr_irq_t *uart_in_irq;
 static uint64_t pty_dropped;
 
@@ -268,13 +271,23 @@ static void pty_service(void)
 	 * MCU as DTR does on a real Mega. */
 	struct pollfd pfd = {.fd = pty_master, .events = POLLIN};
 	int present = poll(&pfd, 1, 0) >= 0 && !(pfd.revents & POLLHUP);
-	if (present && !host_present) {
-		if (reset_on_open)
-			reset_board();
+	if (present && !host_present && reset_on_open) {
+		/* DTR pulls RESET low; the bootloader then listens for ~100 ms before it starts the
+		 * sketch. The MCU is held meanwhile, and what the host sends is lost, as on a Mega. */
+		reset_board();
+		to_pty_len = 0; /* what the old run said since the last service never left the board */
+		tap_len = 0;
+		hold_until_ns = now_ns() + BOOTLOADER_HOLD_NS;
 	}
 	host_present = present;
 	if (!present) {
 		to_pty_len = 0;
+		return;
+	}
+	if (hold_until_ns) {
+		uint8_t junk[256];
+		while (read(pty_master, junk, sizeof(junk)) > 0)
+			;
 		return;
 	}
 	if (to_pty_len > 0) {
@@ -719,7 +732,22 @@ int main(int argc, char **argv)
 	const avr_cycle_count_t c0 = avr->cycle;
 	int state = cpu_Running;
 	const char *why = "quit";
+	uint64_t held_ns = 0; /* wall time spent in the bootloader: not simulated */
 	while (!stop_requested) {
+		if (hold_until_ns) {
+			uint64_t now = now_ns();
+			if (now >= hold_until_ns) {
+				held_ns += BOOTLOADER_HOLD_NS;
+				hold_until_ns = 0;
+			} else {
+				struct timespec ts = {0, 1000000L};
+				nanosleep(&ts, NULL);
+				pty_service();
+				control_service();
+				fflush(stdout);
+				continue;
+			}
+		}
 		/* About 100 us of simulated time between services of the outside world. */
 		const avr_cycle_count_t slice_end = avr->cycle + 1600;
 		while (avr->cycle < slice_end) {
@@ -738,7 +766,7 @@ int main(int argc, char **argv)
 		fflush(stdout);
 		if (speed > 0) {
 			const double sim_ns = (double)(avr->cycle - c0) * 1e9 / F_CPU_HZ / speed;
-			const double wall_ns = (double)(now_ns() - t0);
+			const double wall_ns = (double)(now_ns() - t0 - held_ns);
 			if (sim_ns > wall_ns + 1e6) { /* more than 1 ms ahead: wait for the world */
 				struct timespec ts = {0, (long)(sim_ns - wall_ns)};
 				if (ts.tv_nsec > 999999999L)
