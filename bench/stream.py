@@ -400,8 +400,10 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             daemon.stop()
             rig.close()
-    print(f"cdmsense /ws/shape end-to-end (pty write -> WebSocket frame), {os.cpu_count()} CPUs, "
-          f"{args.seconds:.0f} s per row, clients in processes of {args.per_process}")
+    load = Path("/proc/loadavg").read_text().split()[:3]
+    print(f"cdmsense /ws/shape end-to-end (pty write -> WebSocket frame), {os.cpu_count()} CPUs "
+          f"(load average {' '.join(load)} at the end), {args.seconds:.0f} s per row, clients "
+          f"in processes of {args.per_process}")
     print(table(rows))
     if stall_summary:
         print(stall_summary)

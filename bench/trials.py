@@ -51,7 +51,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
                         backoff_max_s=0.2, hello_retry_s=0.1)
     spec = TrialSpec(section=args.section, direction=args.direction)
     with tempfile.TemporaryDirectory(prefix="cdmsense-bench-trials-") as tmp:
-        async with running_inprocess_twin(TwinParams(seed=args.seed), clock,
+        params = TwinParams(seed=args.seed, watchdog_s=max(2.0, 0.2 * args.scale))
+        async with running_inprocess_twin(params, clock,
                                           closed_error=PortClosed) as twin:
             link = RigLink(twin.opener, timing)
             link_task = asyncio.create_task(link.run(), name="bench-rig-link")

@@ -100,7 +100,7 @@ async def test_many_clients_a_stalled_one_and_max_hz(tmp_path: Path) -> None:
             assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "a client that keeps up lost"
         assert 20 <= len(thinned) <= 35, len(thinned)
         clients = state["clients"]
-        assert len(clients) >= 1 and all(c["nodelay"] for c in clients)
+        assert len(clients) >= 1 and all(c["nodelay"] and c["direct"] for c in clients)
         # Only the stalled client is left; its queue never holds more than its size.
         assert all(c["pending"] <= c["queue"] for c in clients), clients
 

@@ -21,10 +21,11 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from itertools import count
-from typing import Annotated, Any
+from typing import Annotated, Any, Protocol
 
 from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, WebSocket, status
 from starlette.websockets import WebSocketDisconnect
+from websockets.exceptions import ConnectionClosed
 
 from cdmsense.api.wsauth import accept_checked
 from cdmsense.bus import Subscription
@@ -48,11 +49,13 @@ class ShapeClient:
     sub: Subscription[ShapeFrame]
     connected_at: float = field(default_factory=time.time)
     sent: int = 0
+    direct: bool = False
 
     def report(self) -> dict[str, Any]:
         """JSON-ready; ``skipped`` counts frames replaced by newer ones before they were sent."""
         return {"id": self.id, "peer": self.peer, "queue": self.queue, "max_hz": self.max_hz,
-                "nodelay": self.nodelay, "connected_at": self.connected_at, "sent": self.sent,
+                "nodelay": self.nodelay, "direct": self.direct,
+                "connected_at": self.connected_at, "sent": self.sent,
                 "skipped": self.sub.dropped, "pending": self.sub.pending()}
 
 
@@ -125,17 +128,25 @@ async def _send_frames(websocket: WebSocket, client: ShapeClient) -> None:
     next_at = 0.0
     send = websocket.send
     sub = client.sub
+    raw = raw_connection(websocket)
+    client.direct = raw is not None
     try:
         while True:
             frame = await sub.get()
-            await send({"type": "websocket.send", "text": frame.text})
+            if raw is not None:
+                if raw.state.name != "OPEN":
+                    return
+                raw.transport.write(frame.ws_frame)
+                await raw.drain()  # flow control: waits while the socket's buffer is full
+            else:
+                await send({"type": "websocket.send", "text": frame.text})
             client.sent += 1
             if interval_s:
                 now = time.monotonic()
                 next_at = max(next_at + interval_s, now)
                 if next_at > now:
                     await asyncio.sleep(next_at - now)
-    except (WebSocketDisconnect, RuntimeError, ConnectionError):
+    except (WebSocketDisconnect, RuntimeError, ConnectionError, ConnectionClosed):
         return  # the client went away mid-send; the receiver notices too
 
 
@@ -223,20 +234,52 @@ def set_nodelay(websocket: WebSocket) -> bool:
 
 
 def _find_transport(fn: Any, depth: int) -> asyncio.BaseTransport | None:
+    owner = _find_server_protocol(fn, depth)
+    transport = getattr(owner, "transport", None)
+    return transport if isinstance(transport, asyncio.BaseTransport) else None
+
+
+def _find_server_protocol(fn: Any, depth: int) -> Any:
+    """The server's connection object behind an ASGI callable: it holds the transport."""
     if fn is None or depth > 6:
         return None
     owner = getattr(fn, "__self__", None)
-    transport = getattr(owner, "transport", None)
-    if isinstance(transport, asyncio.BaseTransport):
-        return transport
+    if isinstance(getattr(owner, "transport", None), asyncio.BaseTransport):
+        return owner
     for cell in getattr(fn, "__closure__", None) or ():
         try:
             inner = cell.cell_contents
         except ValueError:
             continue
         if callable(inner):
-            found = _find_transport(inner, depth + 1)
+            found = _find_server_protocol(inner, depth + 1)
             if found is not None:
                 return found
     wrapped = getattr(fn, "__wrapped__", None)
-    return None if wrapped is None else _find_transport(wrapped, depth + 1)
+    return None if wrapped is None else _find_server_protocol(wrapped, depth + 1)
+
+
+class RawConnection(Protocol):
+    """uvicorn's ``websockets`` connection (a ``websockets.legacy`` protocol), duck-typed."""
+
+    transport: asyncio.WriteTransport
+    state: Any
+
+    async def drain(self) -> None: ...
+
+
+def raw_connection(websocket: WebSocket) -> RawConnection | None:
+    """The connection to write pre-framed bytes to, when the server is uvicorn's websockets.
+
+    Writing :attr:`ShapeFrame.ws_frame` straight to the transport frames and encodes each
+    message once for all clients (and sends it uncompressed, which permessage-deflate allows:
+    RSV1 unset), instead of once per client through ASGI. Other servers get ``None`` and the
+    ASGI ``websocket.send`` path.
+    """
+    owner = _find_server_protocol(getattr(websocket, "_receive", None), depth=0)
+    if owner is None or not all(hasattr(owner, n) for n in ("state", "drain", "write_frame")):
+        return None
+    if getattr(getattr(owner, "state", None), "name", None) != "OPEN":
+        return None
+    raw: RawConnection = owner
+    return raw

@@ -51,14 +51,28 @@ class WireFrame(TypedDict):
 
 @dataclass(frozen=True, slots=True)
 class ShapeFrame:
-    """A frame and its JSON text, serialised once for every client."""
+    """A frame, serialised once for every client: its JSON text, and that text as the
+    RFC 6455 unmasked text frame a server writes to a socket (``ws_frame``)."""
 
     seq: int
     t: float
     wire: WireFrame
     text: str
+    ws_frame: bytes
 
     @classmethod
     def of(cls, wire: WireFrame) -> ShapeFrame:
-        return cls(wire["seq"], wire["t"], wire,
-                   json.dumps(wire, separators=(",", ":"), allow_nan=False))
+        text = json.dumps(wire, separators=(",", ":"), allow_nan=False)
+        return cls(wire["seq"], wire["t"], wire, text, websocket_text_frame(text.encode()))
+
+
+def websocket_text_frame(payload: bytes) -> bytes:
+    """One final, unmasked, uncompressed text frame (server to client)."""
+    n = len(payload)
+    if n < 126:
+        head = bytes((0x81, n))
+    elif n < 1 << 16:
+        head = bytes((0x81, 126)) + n.to_bytes(2, "big")
+    else:
+        head = bytes((0x81, 127)) + n.to_bytes(8, "big")
+    return head + payload
