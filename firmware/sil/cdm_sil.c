@@ -15,7 +15,8 @@
  *   T <cyc>                            answer to `time`, and every --tick-us of simulated time
  *   M <addr> <hex bytes>               answer to `peek`
  *   X <cyc> <reason>                   the simulation stopped (firmware crashed or `quit`)
- * stdin (model -> harness):
+ * stdin (model -> harness); end of file on a pipe ends the simulation (the model went away),
+ * on /dev/null or a file it only ends the control channel:
  *   adc <channel> <millivolts>         the voltage on ADC0..15 (A0 = left RFS, A1 = right RFS)
  *   enc <L|R> <count>                  move an encoder to an absolute count; the harness turns it
  *                                      into quadrature edges at most --edge-hz edges per second
@@ -43,6 +44,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -108,6 +110,7 @@ static char ctl_buf[4096];
 static size_t ctl_len;
 static volatile sig_atomic_t stop_requested;
 static int lockstep;
+static int stdin_is_pipe, stdin_open = 1;
 static int awaiting_sync;
 
 static void out(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
@@ -589,10 +592,13 @@ static void wait_for_sync(void)
 
 static void control_service(void)
 {
-	for (;;) {
+	while (stdin_open) {
 		ssize_t n = read(STDIN_FILENO, ctl_buf + ctl_len, sizeof(ctl_buf) - 1 - ctl_len);
 		if (n == 0) {
-			stop_requested = 1; /* the model went away */
+			if (stdin_is_pipe)
+				stop_requested = 1; /* the model went away */
+			else
+				stdin_open = 0; /* /dev/null or a file: run on without a model */
 			return;
 		}
 		if (n < 0)
@@ -634,10 +640,11 @@ static void quiet_logger(avr_t *a, const int level, const char *format, va_list 
 
 static void usage(void)
 {
-	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--reset-on-open]\n               [--tick-us N] FIRMWARE.elf\n"
+	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--reset-on-open]\n               [--no-tap] [--tick-us N] FIRMWARE.elf\n"
 			"  --speed X    simulated seconds per real second (default 1; 0: no throttle)\n"
 			"  --link PATH  also make PATH a symlink to the pseudo-terminal\n"
 			"  --edge-hz N  fastest quadrature edge rate generated (default 20000)\n"
+			"  --no-tap     do not copy the firmware's lines to stdout\n"
 			"  --reset-on-open  reset the MCU when a host opens the pty (DTR on a Mega)\n"
 			"  --lockstep   pause after each step pulse until the model answers `sync`\n"
 			"  --tick-us N  report the simulated time every N us (default 5000; 0: never)\n");
@@ -655,10 +662,11 @@ int main(int argc, char **argv)
 					     {"tick-us", required_argument, 0, 't'},
 					     {"lockstep", no_argument, 0, 'k'},
 					     {"reset-on-open", no_argument, 0, 'r'},
+					     {"no-tap", no_argument, 0, 'n'},
 					     {"help", no_argument, 0, 'h'},
 					     {0, 0, 0, 0}};
 	int c;
-	while ((c = getopt_long(argc, argv, "s:l:e:t:krh", opts, NULL)) != -1) {
+	while ((c = getopt_long(argc, argv, "s:l:e:t:krnh", opts, NULL)) != -1) {
 		switch (c) {
 		case 's': speed = atof(optarg); break;
 		case 'l': link_path = optarg; break;
@@ -666,6 +674,7 @@ int main(int argc, char **argv)
 		case 't': tick_us = atol(optarg); break;
 		case 'k': lockstep = 1; break;
 		case 'r': reset_on_open = 1; break;
+		case 'n': tap_on = 0; break;
 		default: usage();
 		}
 	}
@@ -723,6 +732,8 @@ int main(int argc, char **argv)
 	start_timers();
 
 	pty_open();
+	struct stat st;
+	stdin_is_pipe = fstat(STDIN_FILENO, &st) == 0 && (S_ISFIFO(st.st_mode) || S_ISSOCK(st.st_mode));
 	fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
 	out("PTY %s", pty_path);
 	out("READY %lu", F_CPU_HZ);

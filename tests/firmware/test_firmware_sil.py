@@ -83,6 +83,8 @@ def test_move_bounds_and_malformed_commands_get_ack_err(sil_rig: SilRig, host: H
     host.send_raw(proto.frame("MOVE"))
     host.send_raw(b"garbage without a dollar\n")
     assert host.request(proto.Ping(13)) == proto.Ack(13, True)
+    host.send_raw(proto.frame("PING,14")[:-1] + b"\r\n")  # CR LF is accepted
+    assert host.wait_for(is_ack(14)) == proto.Ack(14, True)
     after = sil_rig.link_stats()
     assert after["bad_crc"] - before["bad_crc"] == 1
     assert after["malformed"] - before["malformed"] == 4
@@ -360,3 +362,24 @@ def test_a_reset_keeps_the_actuator_positions(sil_rig: SilRig, host: HostLink) -
     assert host.request(proto.Move(132, "A", 0)).ok
     host.wait_for(is_done(132), 5.0)
     assert sil_rig.steps()["A"] == 0
+
+
+class JammedRacks(StandIn):
+    """The rack motors turn, but the racks do not move: the encoders never follow."""
+
+    def step(self, channel: str, direction: int) -> None:
+        if channel in ("A", "B"):
+            super().step(channel, direction)
+
+
+def test_a_rack_that_does_not_follow_ends_the_slide_with_limit(firmware_built: None) -> None:
+    with SilRig("stepdir-slide", JammedRacks()) as rig, rig.host() as host:
+        host.hello()
+        assert host.request(proto.Slide(141, "R", 500)).ok
+        evt = host.wait_for(lambda m: isinstance(m, proto.Event) and m.kind == "LIMIT", 5.0)
+        assert evt == proto.Event("LIMIT", "R_STALL")
+        assert rig.steps()["R"] == 50  # CDM_RACK_STALL_STEPS, then it gave up
+        host.keepalive_wait(0.2)
+        assert rig.steps()["R"] == 50
+        assert not host.latest_sample().moving
+        assert not any(isinstance(m, proto.Done) for m in host.messages)
