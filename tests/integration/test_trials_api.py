@@ -27,11 +27,10 @@ from cdmsense.service import Services
 from cdmsense.sim.driver import FirmwareDriver
 from cdmsense.sim.firmware import TwinFirmware
 from cdmsense.sim.inprocess import InProcessPortOpener
-from cdmsense.sim.params import TwinParams
 from cdmsense.sim.world import TwinWorld
 from cdmsense.store import Store
 from cdmsense.trials import RunnerConfig, TrialManager
-from integration.test_trials_twin import SCALE, SMALL, link_timing
+from integration.test_trials_twin import SCALE, SMALL, link_timing, twin_params
 
 TOKEN = "trials-api-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -42,7 +41,7 @@ async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
     settings = Settings(data_dir=tmp_path, token=SecretStr(TOKEN), rig="sim", camera="none",
                         web_dir=tmp_path / "web")
     clock = MonotonicClock(SCALE)
-    params = TwinParams(seed=5)
+    params = twin_params(5)
     world = TwinWorld(params, clock)
     opener = InProcessPortOpener(FirmwareDriver(TwinFirmware(world, clock, params), clock),
                                  closed_error=PortClosed)

@@ -38,7 +38,8 @@ from cdmsense.trials import RunnerConfig, TrialManager, TrialSpec
 
 async def main() -> None:
     clock = MonotonicClock(20.0)  # slow enough that the parent catches it mid-trial
-    async with running_inprocess_twin(TwinParams(seed=9), clock, closed_error=PortClosed) as twin:
+    params = TwinParams(seed=9, watchdog_s=20.0)
+    async with running_inprocess_twin(params, clock, closed_error=PortClosed) as twin:
         link = RigLink(twin.opener, LinkTiming(ping_interval_s=0.02))
         task = asyncio.create_task(link.run())
         await link.wait_connected(5)

@@ -36,6 +36,12 @@ SMALL: dict[str, Any] = {"max_steps": 200, "increment": 10, "settle_s": 0.1,
                          "direction": "positive"}  # 41 rows
 
 
+def twin_params(seed: int = 3, **kw: Any) -> TwinParams:
+    # The firmware watchdog counts twin time: 2 s at x100 is 20 ms of real time, which a loaded
+    # test machine can stall for. 30 s of twin time keeps it a watchdog, not a test flake.
+    return TwinParams(seed=seed, watchdog_s=30.0, **kw)
+
+
 def link_timing(scale: float) -> LinkTiming:
     # The twin's 2 s watchdog runs on the sped-up clock: the heartbeat must keep up with it.
     return LinkTiming(hello_timeout_s=2.0, hello_retry_s=0.1, ack_timeout_s=1.0,
@@ -58,7 +64,7 @@ async def bench(tmp_path: Path, *, scale: float = SCALE, params: TwinParams | No
                 config: RunnerConfig | None = None, camera: Any = None
                 ) -> AsyncIterator[Bench]:
     clock = MonotonicClock(scale)
-    async with running_inprocess_twin(params or TwinParams(seed=3), clock,
+    async with running_inprocess_twin(params or twin_params(), clock,
                                       closed_error=PortClosed) as twin:
         link = RigLink(twin.opener, link_timing(scale))
         link_task = asyncio.create_task(link.run(), name="rig-link")
@@ -224,7 +230,7 @@ async def test_trials_run_one_after_another(tmp_path: Path) -> None:
 
 
 async def test_without_the_slide_capability_the_operator_is_prompted(tmp_path: Path) -> None:
-    async with bench(tmp_path, params=TwinParams(seed=1, slide=False)) as b:
+    async with bench(tmp_path, params=twin_params(1, slide=False)) as b:
         events = b.hub.subscribe(4096)
         record = b.manager.submit(TrialSpec(section=2, **{**SMALL, "max_steps": 30}))
         async with asyncio.timeout(5):

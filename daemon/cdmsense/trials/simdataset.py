@@ -120,7 +120,10 @@ async def sim_dataset(
     ``out/full`` and ``out/manifest.json`` hold its extracted content. Raises ``RuntimeError``
     if the campaign does not complete.
     """
-    twin_params = params if params is not None else TwinParams(seed=seed)
+    # The firmware watchdog counts twin time; sped up, 2 s would be a few ms of real time, less
+    # than an event-loop hiccup. Unless told otherwise it is stretched to 0.2 s of real time.
+    twin_params = params if params is not None else TwinParams(
+        seed=seed, watchdog_s=max(2.0, 0.2 * time_scale))
     await asyncio.to_thread(out.mkdir, parents=True, exist_ok=True)
     clock = MonotonicClock(time_scale)
     # The firmware watchdog (2 s of twin time) must hear from the host in twin time.
