@@ -311,7 +311,9 @@ def decode_host_body(body: str) -> HostMessage:
     if kind in ("STOP", "ZERO", "PING"):
         _arity(fields, 1)
         ident = _int(fields[1], "id", 0, _ID_MAX)
-        return {"STOP": Stop, "ZERO": Zero, "PING": Ping}[kind](ident)
+        if kind == "STOP":
+            return Stop(ident)
+        return Zero(ident) if kind == "ZERO" else Ping(ident)
     if kind == "MOVE":
         _arity(fields, 3)
         if fields[2] not in ("A", "B"):

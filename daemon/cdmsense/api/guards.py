@@ -74,9 +74,8 @@ class RemoteTokenGuard:
             for part in headers.get("cookie", "").split(";")
             if "=" in part
         )
-        query = dict(
-            kv.split("=", 1) for kv in scope.get("query_string", b"").decode().split("&") if "=" in kv
-        )
+        raw_query = scope.get("query_string", b"").decode("latin-1")
+        query = dict(kv.split("=", 1) for kv in raw_query.split("&") if "=" in kv)
         candidate = (bearer(headers.get("authorization")) or headers.get(HEADER_NAME)
                      or cookies.get(COOKIE_NAME) or query.get("token"))
         if not token_matches(candidate, self.token):

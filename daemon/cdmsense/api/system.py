@@ -16,7 +16,8 @@ def router() -> APIRouter:
     @api.get("/api/health")
     async def health(services: ServicesDep) -> dict[str, Any]:
         """Liveness: answers whenever the daemon runs; needs no token."""
-        return {"status": "ok", "version": services.version, "rig_connected": services.rig.connected}
+        return {"status": "ok", "version": services.version,
+                "rig_connected": services.rig.connected}
 
     @api.get("/api/status")
     async def status(services: ServicesDep) -> dict[str, Any]:

@@ -14,9 +14,9 @@ async def accept_checked(websocket: WebSocket, *, need_token: bool) -> bool:
     if not origin_allowed(websocket.headers.get("origin"), settings):
         await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="origin not allowed")
         return False
-    if need_token or not settings.loopback_only:
-        if not token_matches(presented_token(websocket), websocket.app.state.token):
-            await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="token required")
-            return False
+    needs = need_token or not settings.loopback_only
+    if needs and not token_matches(presented_token(websocket), websocket.app.state.token):
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="token required")
+        return False
     await websocket.accept()
     return True

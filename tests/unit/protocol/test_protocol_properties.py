@@ -9,7 +9,8 @@ from cdmsense import protocol as p
 
 ids = st.integers(0, 2**31 - 1)
 steps = st.integers(0, 1440)
-adc = st.one_of(st.integers(0, 1023), st.floats(0, 1023, allow_nan=False).map(lambda v: round(v, 3)))
+adc = st.one_of(st.integers(0, 1023),
+                st.floats(0, 1023, allow_nan=False).map(lambda v: round(v, 3)))
 field = st.text(alphabet=st.characters(min_codepoint=0x21, max_codepoint=0x7E,
                                        blacklist_characters="$*,+"), min_size=1, max_size=12)
 
