@@ -50,16 +50,6 @@ bool write_reg(uint8_t addr, uint8_t reg, uint8_t value) {
   return Wire.endTransmission() == 0;
 }
 
-// Full on (bit 4 of ON_H) or full off (bit 4 of OFF_H) of one PWM output.
-void set_pin(uint8_t addr, uint8_t channel, bool high) {
-  Wire.beginTransmission(addr);
-  Wire.write((uint8_t)(kLed0OnL + 4 * channel));
-  Wire.write((uint8_t)0x00);
-  Wire.write((uint8_t)(high ? 0x10 : 0x00));
-  Wire.write((uint8_t)0x00);
-  Wire.write((uint8_t)(high ? 0x00 : 0x10));
-  Wire.endTransmission();
-}
 
 // PCA9685 channels of the two TB6612s, as the shield routes them: {PWMA, AIN2, AIN1, PWMB,
 // BIN2, BIN1} for stepper port 1 (M1, M2) and port 2 (M3, M4).
@@ -73,32 +63,48 @@ bool shield_started = false;
 
 }  // namespace
 
+// Full on (bit 4 of ON_H) or full off (bit 4 of OFF_H) of one PWM output.
+void MotorShieldV2Driver::set_pin(uint8_t channel, bool high) {
+  Wire.beginTransmission(addr_);
+  Wire.write((uint8_t)(kLed0OnL + 4 * channel));
+  Wire.write((uint8_t)0x00);
+  Wire.write((uint8_t)(high ? 0x10 : 0x00));
+  Wire.write((uint8_t)0x00);
+  Wire.write((uint8_t)(high ? 0x00 : 0x10));
+  if (Wire.endTransmission() != 0) fault_ = true;
+}
+
 bool MotorShieldV2Driver::begin() {
   if (!shield_started) {
     Wire.begin();
     Wire.setClock(400000);
+    // A stuck bus must never freeze the loop (and with it the e-stop and the watchdog).
+    Wire.setWireTimeout(3000, true);
     // 1600 Hz PWM as the Adafruit library uses: prescale = 25 MHz / (4096 * f) - 1.
     const bool ok = write_reg(addr_, kMode1, kMode1Sleep) && write_reg(addr_, kPrescale, 3) &&
                     write_reg(addr_, kMode1, kMode1AutoInc);
-    if (!ok) return false;
+    if (!ok) {
+      fault_ = true;
+      return false;
+    }
     delay(5);
     write_reg(addr_, kMode1, kMode1Restart | kMode1AutoInc);
     shield_started = true;
   }
   enable(true);
-  return true;
+  return !fault_;
 }
 
 void MotorShieldV2Driver::apply_phase() {
   const uint8_t *p = kPortPins[port_ - 1];
   if (!on_) {
-    for (uint8_t i = 0; i < 6; ++i) set_pin(addr_, p[i], false);
+    for (uint8_t i = 0; i < 6; ++i) set_pin(p[i], false);
     return;
   }
-  set_pin(addr_, p[1], kPhaseA[phase_] < 0);  // AIN2
-  set_pin(addr_, p[2], kPhaseA[phase_] > 0);  // AIN1
-  set_pin(addr_, p[4], kPhaseB[phase_] < 0);  // BIN2
-  set_pin(addr_, p[5], kPhaseB[phase_] > 0);  // BIN1
+  set_pin(p[1], kPhaseA[phase_] < 0);  // AIN2
+  set_pin(p[2], kPhaseA[phase_] > 0);  // AIN1
+  set_pin(p[4], kPhaseB[phase_] < 0);  // BIN2
+  set_pin(p[5], kPhaseB[phase_] > 0);  // BIN1
 }
 
 void MotorShieldV2Driver::step(int8_t dir) {
@@ -108,19 +114,19 @@ void MotorShieldV2Driver::step(int8_t dir) {
   phase_ = (uint8_t)((phase_ + (dir > 0 ? 1 : 3)) & 3);
   // Only one coil changes polarity per full step: write just its two inputs.
   if (kPhaseA[before] != kPhaseA[phase_]) {
-    set_pin(addr_, p[kPhaseA[phase_] > 0 ? 1 : 2], false);
-    set_pin(addr_, p[kPhaseA[phase_] > 0 ? 2 : 1], true);
+    set_pin(p[kPhaseA[phase_] > 0 ? 1 : 2], false);
+    set_pin(p[kPhaseA[phase_] > 0 ? 2 : 1], true);
   } else {
-    set_pin(addr_, p[kPhaseB[phase_] > 0 ? 4 : 5], false);
-    set_pin(addr_, p[kPhaseB[phase_] > 0 ? 5 : 4], true);
+    set_pin(p[kPhaseB[phase_] > 0 ? 4 : 5], false);
+    set_pin(p[kPhaseB[phase_] > 0 ? 5 : 4], true);
   }
 }
 
 void MotorShieldV2Driver::enable(bool on) {
   on_ = on;
   const uint8_t *p = kPortPins[port_ - 1];
-  set_pin(addr_, p[0], on);  // PWMA full on: the TB6612 bridges are driven by AINx/BINx
-  set_pin(addr_, p[3], on);
+  set_pin(p[0], on);  // PWMA full on: the TB6612 bridges are driven by AINx/BINx
+  set_pin(p[3], on);
   apply_phase();
 }
 #endif

@@ -12,6 +12,8 @@ class StepperDriver {
   virtual void step(int8_t dir) = 0;
   // Power the windings (hold) or release them.
   virtual void enable(bool on) = 0;
+  // The driver lost contact with its hardware (an I2C write failed); sticky.
+  virtual bool fault() const { return false; }
 };
 
 // A STEP/DIR driver: a rising edge on STEP moves one step in the direction DIR holds.
@@ -38,10 +40,13 @@ class MotorShieldV2Driver : public StepperDriver {
   bool begin() override;
   void step(int8_t dir) override;
   void enable(bool on) override;
+  bool fault() const override { return fault_; }
 
  private:
   void apply_phase();
+  void set_pin(uint8_t channel, bool high);
   uint8_t addr_, port_;
+  bool fault_ = false;
   uint8_t phase_ = 0;
   bool on_ = false;
 };

@@ -193,7 +193,7 @@ void stop_all(uint8_t why) {
 }
 
 void step_axis(Axis &a, int8_t dir, uint32_t now) {
-  a.driver->step(dir);
+  a.driver->step(dir);  // a driver fault is caught by service_driver_faults()
   a.pos = (int16_t)(a.pos + dir);
   keep_position(a.name == 'A' ? 0 : 1, a.pos);
   a.next_us += kStepIntervalUs;
@@ -297,6 +297,22 @@ void service_joystick(uint32_t now_ms) {
 }
 #endif
 
+// A driver that lost its hardware (the motor shield stopped answering) stops everything.
+void service_driver_faults() {
+  static bool reported = false;
+  if (reported) return;
+  for (const Axis &a : axes) {
+    if (a.driver->fault()) {
+      reported = true;
+      stop_all(kFlagEstop);
+      char detail[] = "DRIVER_?";
+      detail[7] = a.name;
+      send_event("LIMIT", detail);
+      return;
+    }
+  }
+}
+
 void service_estop_input(uint32_t now_ms) {
 #if CDM_ESTOP_INPUT
   static uint32_t changed_ms = 0;
@@ -389,6 +405,8 @@ void handle(char *body) {
       send_ack(id, "range");
     } else if (estop_input) {
       send_ack(id, "estop");
+    } else if (axes[field[2][0] == 'A' ? 0 : 1].driver->fault()) {
+      send_ack(id, "driver");  // the motor shield stopped answering: see EVT LIMIT,DRIVER_x
     } else {
       Axis &a = axes[field[2][0] == 'A' ? 0 : 1];
       latched_flags = 0;
@@ -480,8 +498,9 @@ void rig_setup() {
 #endif
   link::begin(CDM_BAUD);
   sensors::begin();
-  bool ok = axes[0].driver->begin();
-  ok = axes[1].driver->begin() && ok;
+  // A driver that fails to start is reported (and stops the rig) by service_driver_faults().
+  axes[0].driver->begin();
+  axes[1].driver->begin();
 #if CDM_SLIDE
   racks[0].driver->begin();
   racks[1].driver->begin();
@@ -496,7 +515,6 @@ void rig_setup() {
   strcpy(detail, cause);
   if (restored) strcat(detail, "_KEPT");  // ma, mb carry on from before the reset
   send_event("RESET", detail);
-  if (!ok) send_event("LIMIT", "DRIVER");  // the motor shield did not answer on I2C
   next_sample_us = micros() + sample_period_us;
 }
 
@@ -516,6 +534,7 @@ void rig_loop() {
   }
 
   service_estop_input(now_ms);
+  service_driver_faults();
 #if CDM_JOYSTICK
   service_joystick(now_ms);
 #endif

@@ -109,7 +109,7 @@ static int adc_set[16];
 static char ctl_buf[4096];
 static size_t ctl_len;
 static volatile sig_atomic_t stop_requested;
-static int lockstep;
+static int lockstep, no_shield;
 static int stdin_is_pipe, stdin_open = 1;
 static int awaiting_sync;
 
@@ -321,6 +321,7 @@ static struct {
 	int selected;   /* addressed for writing in the current transaction */
 	int have_pointer;
 	int phase[2];   /* last valid full-step phase of each stepper port, -1 before the first */
+	int absent;     /* --no-shield: nobody answers at 0x60 */
 	avr_irq_t *twi_in;
 } pca;
 
@@ -377,7 +378,7 @@ static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	if (v.u.twi.msg & TWI_COND_START) {
 		pca.selected = 0;
 		pca.have_pointer = 0;
-		if (v.u.twi.addr == (PCA9685_ADDR << 1)) { /* write transactions only */
+		if (!pca.absent && v.u.twi.addr == (PCA9685_ADDR << 1)) { /* writes only */
 			pca.selected = 1;
 			avr_raise_irq(pca.twi_in, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
 		}
@@ -411,6 +412,7 @@ static void pca_init(void)
 	for (int ch = 0; ch < 16; ch++)
 		pca.reg[6 + 4 * ch + 3] = 0x10; /* all outputs full off */
 	pca_power_on();
+	pca.absent = no_shield;
 	pca.twi_in = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT);
 	avr_irq_t *twi_out = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT);
 	if (!pca.twi_in || !twi_out)
@@ -640,10 +642,11 @@ static void quiet_logger(avr_t *a, const int level, const char *format, va_list 
 
 static void usage(void)
 {
-	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--reset-on-open]\n               [--no-tap] [--tick-us N] FIRMWARE.elf\n"
+	fprintf(stderr, "usage: cdm_sil [--speed X] [--link PATH] [--edge-hz N] [--lockstep] [--reset-on-open]\n               [--no-tap] [--no-shield] [--tick-us N] FIRMWARE.elf\n"
 			"  --speed X    simulated seconds per real second (default 1; 0: no throttle)\n"
 			"  --link PATH  also make PATH a symlink to the pseudo-terminal\n"
 			"  --edge-hz N  fastest quadrature edge rate generated (default 20000)\n"
+			"  --no-shield  no motor shield on I2C (the PCA9685 at 0x60 does not answer)\n"
 			"  --no-tap     do not copy the firmware's lines to stdout\n"
 			"  --reset-on-open  reset the MCU when a host opens the pty (DTR on a Mega)\n"
 			"  --lockstep   pause after each step pulse until the model answers `sync`\n"
@@ -663,10 +666,11 @@ int main(int argc, char **argv)
 					     {"lockstep", no_argument, 0, 'k'},
 					     {"reset-on-open", no_argument, 0, 'r'},
 					     {"no-tap", no_argument, 0, 'n'},
+					     {"no-shield", no_argument, 0, 'S'},
 					     {"help", no_argument, 0, 'h'},
 					     {0, 0, 0, 0}};
 	int c;
-	while ((c = getopt_long(argc, argv, "s:l:e:t:krnh", opts, NULL)) != -1) {
+	while ((c = getopt_long(argc, argv, "s:l:e:t:krnSh", opts, NULL)) != -1) {
 		switch (c) {
 		case 's': speed = atof(optarg); break;
 		case 'l': link_path = optarg; break;
@@ -675,6 +679,7 @@ int main(int argc, char **argv)
 		case 'k': lockstep = 1; break;
 		case 'r': reset_on_open = 1; break;
 		case 'n': tap_on = 0; break;
+		case 'S': no_shield = 1; break;
 		default: usage();
 		}
 	}

@@ -208,6 +208,7 @@ class SilRig:
         speed: float = 1.0,
         link: Path | None = None,
         reset_on_open: bool = True,
+        harness_args: tuple[str, ...] = (),
     ) -> None:
         self.variant = variant
         self.elf = elf_path(variant)
@@ -217,6 +218,7 @@ class SilRig:
         self._speed = speed
         self._link = link
         self._reset_on_open = reset_on_open
+        self._harness_args = harness_args
         self._proc: subprocess.Popen[str] | None = None
         self._reader: threading.Thread | None = None
         # Guards _state and writes to the harness; re-entrant so wait() predicates may use the
@@ -237,6 +239,7 @@ class SilRig:
             cmd += ["--link", str(self._link)]
         if self._reset_on_open:
             cmd.append("--reset-on-open")  # as DTR resets a real Mega when its port is opened
+        cmd += self._harness_args
         self._proc = subprocess.Popen(
             [*cmd, str(self.elf)],
             stdin=subprocess.PIPE,

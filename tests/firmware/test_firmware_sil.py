@@ -383,3 +383,14 @@ def test_a_rack_that_does_not_follow_ends_the_slide_with_limit(firmware_built: N
         assert rig.steps()["R"] == 50
         assert not host.latest_sample().moving
         assert not any(isinstance(m, proto.Done) for m in host.messages)
+
+
+def test_a_missing_motor_shield_stops_the_rig_and_refuses_moves(firmware_built: None) -> None:
+    with SilRig("mshield", StandIn(), harness_args=("--no-shield",)) as rig, rig.host() as host:
+        host.hello()
+        evt = host.wait_for(lambda m: isinstance(m, proto.Event) and m.kind == "LIMIT", 5.0)
+        assert evt == proto.Event("LIMIT", "DRIVER_A")
+        assert host.request(proto.Move(151, "A", 10)) == proto.Ack(151, False, "driver")
+        assert host.latest_sample().estopped
+        assert host.request(proto.Ping(152)).ok  # the loop never hung on the I2C bus
+        assert rig.steps() == {"A": 0, "B": 0, "L": 0, "R": 0}
