@@ -420,3 +420,18 @@ async def test_a_resume_in_the_straighten_phase_comes_down_from_the_peak(
         assert done.state == "completed"
         assert_contiguous(b, record.id, spec)
         assert max(seen) == 200  # it went back up to the peak before coming down again
+
+
+async def test_a_queued_campaign_can_be_held_and_released(tmp_path: Path) -> None:
+    async with bench(tmp_path) as b:
+        blocker = b.manager.submit(TrialSpec(section=1, **SMALL))
+        campaign = b.manager.submit_campaign(
+            CampaignSpec(sections=[2], repeats=1, **{**SMALL, "max_steps": 30}))
+        assert b.manager.pause_campaign(campaign.id).state == "paused"
+        await b.manager.wait_trial(blocker.id, timeout_s=30)
+        await asyncio.sleep(0.1)
+        (held,) = b.store.trials(campaign_id=campaign.id)
+        assert held.state == "queued" and held.done_rows == 0  # it did not start
+        assert b.manager.resume_campaign(campaign.id).state == "queued"
+        done = await b.manager.wait_campaign(campaign.id, timeout_s=30)
+        assert done.state == "completed"

@@ -24,6 +24,7 @@ from cdmsense.trials.ports import EventSink, GroundTruthSource, TrialRig
 from cdmsense.trials.runner import RunnerConfig, TrialControl, TrialRunner
 from cdmsense.trials.spec import CampaignSpec, TrialSpec
 from cdmsense.trials.states import (
+    CAMPAIGN_TRANSITIONS,
     END_STATES,
     FINAL_STATES,
     Event,
@@ -157,7 +158,7 @@ class TrialManager:
 
     def _campaign_transition(self, campaign_id: int, event: Event, reason: str) -> TrialState:
         record = self._campaign(campaign_id)
-        new = next_state(record.state, event, f"campaign {campaign_id}")
+        new = next_state(record.state, event, f"campaign {campaign_id}", CAMPAIGN_TRANSITIONS)
         self.store.set_campaign_state(campaign_id, new, reason, started=event == "start",
                                       ended=new in END_STATES)
         if self.hub is not None:
@@ -393,7 +394,9 @@ class TrialManager:
         record = self._campaign(campaign_id)
         state = TrialState(record.state)
         if state == TrialState.PAUSED:
-            self._campaign_transition(campaign_id, "resume", "")
+            # Paused before it ever started: it goes back to waiting for its turn.
+            never_started = record.started_at is None
+            self._campaign_transition(campaign_id, "requeue" if never_started else "resume", "")
             control = self._active_campaign_trial(campaign_id)
             if control is not None:
                 control.request_resume()

@@ -22,6 +22,10 @@ interrupted    abort       aborted        give up on it
 
 ``completed``, ``aborted`` and ``failed`` are final. Every state but ``queued``, ``running`` and
 ``completed`` carries a reason.
+
+Campaigns use the same states and table, plus two rows: a queued campaign can be paused (it holds
+its place in the queue and starts nothing), and a campaign paused before it ever started goes
+back to queued when resumed (``requeue``).
 """
 
 from __future__ import annotations
@@ -63,6 +67,12 @@ TRANSITIONS: dict[tuple[TrialState, Event], TrialState] = {
     (S.INTERRUPTED, "abort"): S.ABORTED,
 }
 
+CAMPAIGN_TRANSITIONS: dict[tuple[TrialState, Event], TrialState] = {
+    **TRANSITIONS,
+    (S.QUEUED, "pause"): S.PAUSED,
+    (S.PAUSED, "requeue"): S.QUEUED,
+}
+
 FINAL_STATES: frozenset[TrialState] = frozenset({S.COMPLETED, S.ABORTED, S.FAILED})
 END_STATES: frozenset[TrialState] = FINAL_STATES | {S.INTERRUPTED}
 LIVE_STATES: frozenset[TrialState] = frozenset({S.QUEUED, S.RUNNING, S.PAUSED})
@@ -71,8 +81,9 @@ LIVE_STATES: frozenset[TrialState] = frozenset({S.QUEUED, S.RUNNING, S.PAUSED})
 class InvalidTransition(Exception):
     """The event is impossible in the current state (the API answers 409)."""
 
-    def __init__(self, what: str, state: TrialState, event: Event) -> None:
-        allowed = sorted(e for (s, e) in TRANSITIONS if s == state)
+    def __init__(self, what: str, state: TrialState, event: Event,
+                 table: dict[tuple[TrialState, Event], TrialState] | None = None) -> None:
+        allowed = sorted(e for (s, e) in (table or TRANSITIONS) if s == state)
         super().__init__(
             f"cannot {event} {what}: it is {state.value}"
             + (f" (possible: {', '.join(allowed)})" if allowed else " (final)")
@@ -81,13 +92,16 @@ class InvalidTransition(Exception):
         self.event = event
 
 
-def next_state(state: TrialState | str, event: Event, what: str = "the trial") -> TrialState:
+def next_state(
+    state: TrialState | str, event: Event, what: str = "the trial",
+    table: dict[tuple[TrialState, Event], TrialState] = TRANSITIONS,
+) -> TrialState:
     """The state ``event`` leads to from ``state``; raises :class:`InvalidTransition`."""
     current = TrialState(state)
     try:
-        return TRANSITIONS[(current, event)]
+        return table[(current, event)]
     except KeyError:
-        raise InvalidTransition(what, current, event) from None
+        raise InvalidTransition(what, current, event, table) from None
 
 
 def can(state: TrialState | str, event: Event) -> bool:

@@ -65,8 +65,17 @@ def test_the_module_docstring_table_is_the_table() -> None:
 
     doc = states.__doc__ or ""
     written = set()
+    doc = doc.split("Campaigns use")[0]
     for line in doc.splitlines():
         parts = line.split()
         if len(parts) >= 3 and parts[0] in set(S) and parts[2] in set(S):
             written.add((S(parts[0]), parts[1], S(parts[2])))
     assert written == {(src, event, dst) for (src, event), dst in TRANSITIONS.items()}
+
+
+def test_campaigns_can_also_be_held_while_queued() -> None:
+    from cdmsense.trials.states import CAMPAIGN_TRANSITIONS
+
+    assert next_state("queued", "pause", "campaign 1", CAMPAIGN_TRANSITIONS) is S.PAUSED
+    assert next_state("paused", "requeue", "campaign 1", CAMPAIGN_TRANSITIONS) is S.QUEUED
+    assert not can("queued", "pause")  # trials cannot
