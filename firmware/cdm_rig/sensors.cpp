@@ -106,7 +106,8 @@ uint32_t take_average_centi(Channel ch) {
     adc_sum[ch] = 0;
     adc_count[ch] = 0;
   }
-  if (count > 0) last_avg_centi[ch] = (sum * 100UL + count / 2) / count;
+  // Split so that sum * 100 can never overflow, whatever the count.
+  if (count > 0) last_avg_centi[ch] = (sum / count) * 100UL + ((sum % count) * 100UL + count / 2) / count;
   return last_avg_centi[ch];
 }
 
