@@ -92,12 +92,13 @@ struct Rack {
   bool active;
   int32_t target;
   int32_t last_count;
+  int32_t start_err;  // sign of the error when the SLIDE started
   uint16_t steps_without_change;
   uint32_t next_us;
 };
 Rack racks[2] = {
-    {&driver_l, sensors::kLeft, 'L', false, 0, 0, 0, 0},
-    {&driver_r, sensors::kRight, 'R', false, 0, 0, 0, 0},
+    {&driver_l, sensors::kLeft, 'L', false, 0, 0, 0, 0, 0},
+    {&driver_r, sensors::kRight, 'R', false, 0, 0, 0, 0, 0},
 };
 int32_t slide_id = kNoId;
 constexpr uint32_t kRackIntervalUs = 1000000UL / CDM_RACK_STEP_HZ;
@@ -242,7 +243,11 @@ void service_rack(Rack &r, uint32_t now) {
     r.last_count = count;
     r.steps_without_change = 0;
   }
-  if (err >= -CDM_RACK_TOLERANCE && err <= CDM_RACK_TOLERANCE) {
+  // Done within the tolerance, or once the rack has crossed the target: when one step moves the
+  // rack by more than the tolerance, the count nearest the target is reached by crossing it,
+  // and hunting back and forth would never end.
+  const bool crossed = (r.start_err > 0 && err < 0) || (r.start_err < 0 && err > 0);
+  if ((err >= -CDM_RACK_TOLERANCE && err <= CDM_RACK_TOLERANCE) || crossed) {
     r.active = false;
     bool all_done = true;
     for (const Rack &o : racks) all_done = all_done && !o.active;
@@ -456,6 +461,7 @@ void handle(char *body) {
           k.active = true;
           k.target = target;
           k.last_count = sensors::encoder(k.encoder);
+          k.start_err = target - k.last_count;
           k.steps_without_change = 0;
           k.next_us = now;
         }

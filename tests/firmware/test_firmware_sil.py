@@ -6,7 +6,7 @@ import itertools
 import time
 
 import pytest
-from firmware_sil import F_CPU_HZ, HostLink, SilRig, StandIn
+from firmware_sil import F_CPU_HZ, HostLink, SilRig, StandIn, TwinPhysics
 
 from cdmsense import protocol as proto
 
@@ -394,3 +394,17 @@ def test_a_missing_motor_shield_stops_the_rig_and_refuses_moves(firmware_built: 
         assert host.latest_sample().estopped
         assert host.request(proto.Ping(152)).ok  # the loop never hung on the I2C bus
         assert rig.steps() == {"A": 0, "B": 0, "L": 0, "R": 0}
+
+
+def test_a_coarse_rack_stops_once_it_crosses_the_target(firmware_built: None) -> None:
+    """10 counts per rack step and a 2-count tolerance: it must not hunt around the target."""
+    with (
+        SilRig("stepdir-slide", TwinPhysics(slide=True, counts_per_rack_step=10)) as rig,
+        rig.host() as host,
+    ):
+        host.hello()
+        assert host.request(proto.Slide(161, "L", 1234)).ok
+        host.wait_for(is_done(161), 5.0)
+        host.keepalive_wait(0.1)
+        assert abs(host.latest_sample().el - 1234) <= 10
+        assert rig.steps()["L"] == 124  # straight there, no hunting
