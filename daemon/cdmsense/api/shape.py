@@ -21,7 +21,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from itertools import count
-from typing import Annotated, Any, Protocol
+from typing import Annotated, Any
 
 from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, WebSocket, status
 from starlette.websockets import WebSocketDisconnect
@@ -128,16 +128,14 @@ async def _send_frames(websocket: WebSocket, client: ShapeClient) -> None:
     next_at = 0.0
     send = websocket.send
     sub = client.sub
-    raw = raw_connection(websocket)
-    client.direct = raw is not None
+    direct = DirectWriter.find(websocket)
+    client.direct = direct is not None
     try:
         while True:
             frame = await sub.get()
-            if raw is not None:
-                if raw.state.name != "OPEN":
+            if direct is not None:
+                if not await direct.write(frame.ws_frame):
                     return
-                raw.transport.write(frame.ws_frame)
-                await raw.drain()  # flow control: waits while the socket's buffer is full
             else:
                 await send({"type": "websocket.send", "text": frame.text})
             client.sent += 1
@@ -259,27 +257,53 @@ def _find_server_protocol(fn: Any, depth: int) -> Any:
     return None if wrapped is None else _find_server_protocol(wrapped, depth + 1)
 
 
-class RawConnection(Protocol):
-    """uvicorn's ``websockets`` connection (a ``websockets.legacy`` protocol), duck-typed."""
-
-    transport: asyncio.WriteTransport
-    state: Any
-
-    async def drain(self) -> None: ...
+# --- writing frames straight to the socket ----------------------------------------------------
 
 
-def raw_connection(websocket: WebSocket) -> RawConnection | None:
-    """The connection to write pre-framed bytes to, when the server is uvicorn's websockets.
+class DirectWriter:
+    """Writes pre-framed bytes straight to the client's transport, with the server's flow
+    control, when the server is uvicorn (``websockets-sansio`` or legacy ``websockets``).
 
-    Writing :attr:`ShapeFrame.ws_frame` straight to the transport frames and encodes each
-    message once for all clients (and sends it uncompressed, which permessage-deflate allows:
-    RSV1 unset), instead of once per client through ASGI. Other servers get ``None`` and the
-    ASGI ``websocket.send`` path.
+    Writing :attr:`ShapeFrame.ws_frame` this way frames and encodes each message once for all
+    clients, and sends it uncompressed (permessage-deflate allows a message with RSV1 unset),
+    instead of once per client through ASGI. Each frame is one whole write, so it never
+    interleaves with the server's own pings and close frames. Other servers get ``None`` and
+    the ASGI ``websocket.send`` path.
     """
-    owner = _find_server_protocol(getattr(websocket, "_receive", None), depth=0)
-    if owner is None or not all(hasattr(owner, n) for n in ("state", "drain", "write_frame")):
+
+    def __init__(self, owner: Any, kind: str) -> None:
+        self._owner = owner
+        self._kind = kind
+        self.transport: asyncio.WriteTransport = owner.transport
+
+    @classmethod
+    def find(cls, websocket: WebSocket) -> DirectWriter | None:
+        owner = _find_server_protocol(getattr(websocket, "_receive", None), depth=0)
+        if owner is None:
+            return None
+        if all(hasattr(owner, n) for n in ("conn", "writable", "close_sent", "disconnected")):
+            return cls(owner, "sansio")
+        if all(hasattr(owner, n) for n in ("state", "drain", "write_frame")):
+            return cls(owner, "legacy")
         return None
-    if getattr(getattr(owner, "state", None), "name", None) != "OPEN":
-        return None
-    raw: RawConnection = owner
-    return raw
+
+    async def write(self, data: bytes) -> bool:
+        """Send one frame; ``False`` when the connection is closing or gone."""
+        owner = self._owner
+        if self._kind == "sansio":
+            await owner.writable.wait()  # cleared while the transport's buffer is full
+            if owner.disconnected or owner.close_sent or self.transport.is_closing():
+                return False
+            if getattr(owner.conn.state, "name", "OPEN") != "OPEN":
+                return False
+            self.transport.write(data)
+            return True
+        state = owner.state.name
+        if state in ("CLOSING", "CLOSED"):
+            return False
+        if state != "OPEN":
+            await asyncio.sleep(0.005)  # the legacy handshake is still being written
+            return True
+        self.transport.write(data)
+        await owner.drain()  # waits while the socket's buffer is full
+        return True
