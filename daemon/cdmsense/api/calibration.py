@@ -1,0 +1,430 @@
+"""Camera calibration: capture checkerboard views from the camera, or upload photos; the active one.
+
+``POST /api/calibration/camera`` takes either JSON (capture ``views`` frames from the running
+camera) or ``multipart/form-data`` (image files plus ``pattern`` and ``square_mm`` fields). Uploads
+are checked before OpenCV sees them: declared content type, size, the image header's format and
+dimensions (no decompression bombs), then decoding.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Sequence
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+from fastapi import APIRouter, HTTPException, Request, status
+from fastapi.exceptions import RequestValidationError
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.api.types import JsonFloat, JsonInt
+from cdmsense.service import Services
+from cdmsense.vision.calibration import (
+    MIN_VIEWS,
+    CalibrationError,
+    CameraCalibration,
+    parse_pattern,
+)
+
+Image = NDArray[np.uint8]
+
+MAX_VIEWS = 60
+MAX_PATTERN_SIDE = 40
+MAX_IMAGE_BYTES = 12 * 1024 * 1024
+MAX_IMAGE_PIXELS = 25_000_000
+IMAGE_TYPES = frozenset(
+    {"image/png", "image/jpeg", "image/jpg", "image/pjpeg", "image/bmp", "image/x-ms-bmp"}
+)
+FORM_FIELDS = ("files", "pattern", "square_mm", "apply")
+
+
+# --------------------------------------------------------------------- models
+
+
+def _checked_pattern(text: str) -> str:
+    cols, rows = parse_pattern(text)  # CalibrationError is a ValueError: a validation error
+    if max(cols, rows) > MAX_PATTERN_SIDE:
+        raise ValueError(f"at most {MAX_PATTERN_SIDE} inner corners a side, got {text}")
+    return f"{cols}x{rows}"
+
+
+class CaptureRequest(BaseModel):
+    """Capture checkerboard views from the running camera and calibrate from them."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    views: JsonInt = Field(10, ge=MIN_VIEWS, le=MAX_VIEWS, description="frames to capture")
+    pattern: str = Field("9x6", max_length=16, description="inner corners, COLSxROWS")
+    square_mm: JsonFloat = Field(gt=0, le=500, description="side of one square, mm")
+    interval_s: JsonFloat = Field(
+        1.0, ge=0, le=30, description="time between views, for the operator to move the board"
+    )
+    timeout_s: JsonFloat = Field(60.0, gt=0, le=900, description="give up after this long, s")
+    apply: bool = Field(True, description="store the result and use it from the next frame")
+
+    _pattern = field_validator("pattern")(_checked_pattern)
+
+    @model_validator(mode="after")
+    def _time_for_every_view(self) -> CaptureRequest:
+        if self.timeout_s <= (self.views - 1) * self.interval_s:
+            raise ValueError(
+                f"timeout_s ({self.timeout_s:g}) leaves no time for {self.views} views"
+                f" {self.interval_s:g} s apart"
+            )
+        return self
+
+
+class UploadFields(BaseModel):
+    """The form fields beside the files (form values are text, so numbers parse from strings)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    pattern: str = Field("9x6", max_length=16)
+    square_mm: float = Field(gt=0, le=500)
+    apply: bool = True
+
+    _pattern = field_validator("pattern")(_checked_pattern)
+
+
+class CalibrationView(BaseModel):
+    """A camera calibration: measured from a checkerboard, or the source's nominal lens."""
+
+    source: Literal["calibrated", "nominal"] = Field(
+        description="'calibrated': a checkerboard calibration; 'nominal': the camera's own lens "
+        "description (the twin's renderer), no measurement"
+    )
+    description: str
+    timestamp: str | None = Field(description="when it was computed, ISO 8601 UTC")
+    applied_at: str | None = Field(None, description="when it was put in force, ISO 8601 UTC")
+    rms_px: float | None = Field(description="RMS reprojection error, px (calibrated only)")
+    px_per_mm: float = Field(description="scale at the CDM plane, px/mm")
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    camera_matrix: list[list[float]] = Field(description="3x3 intrinsics, px")
+    dist_coeffs: list[float] = Field(description="OpenCV order (k1, k2, p1, p2, k3)")
+    image_size: tuple[int, int] = Field(description="(width, height), px")
+    n_views: int | None = None
+    pattern: tuple[int, int] | None = Field(None, description="inner corners (cols, rows)")
+    square_mm: float | None = None
+    per_view_rms_px: list[float] = Field(default_factory=list)
+    views: list[str] = Field(default_factory=list, description="images the board was found in")
+    rejected: list[str] = Field(default_factory=list, description="images without a board")
+    px_per_mm_view: str | None = Field(None, description="the view the scale came from")
+    warnings: list[str] = Field(default_factory=list)
+
+
+class ErrorResponse(BaseModel):
+    detail: str | list[dict[str, Any]]
+
+
+# --------------------------------------------------------------------- what the routes need
+
+
+@runtime_checkable
+class Calibratable(Protocol):
+    """What these routes need of ``services.camera`` (the camera service has it)."""
+
+    @property
+    def capturing(self) -> bool: ...
+
+    async def calibrate_from_images(
+        self, images: Sequence[tuple[str, Image]], pattern: tuple[int, int], square_mm: float
+    ) -> CameraCalibration: ...
+
+    async def capture_calibration(
+        self,
+        n_views: int,
+        pattern: tuple[int, int],
+        square_mm: float,
+        timeout_s: float,
+        *,
+        interval_s: float = 1.0,
+    ) -> CameraCalibration: ...
+
+    def apply(self, calibration: CameraCalibration) -> None: ...
+
+    def calibration_info(self) -> dict[str, Any] | None: ...
+
+
+def calibratable(services: Services) -> Calibratable:
+    camera = services.camera
+    if camera is None or not isinstance(camera, Calibratable):
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            "this daemon has no camera to calibrate (started with --camera none); calibrate a"
+            " folder of photos offline with `cdmsense calibrate-camera`",
+        )
+    return camera
+
+
+POST_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"description": "no access token"},
+    403: {"description": "wrong access token"},
+    404: {"description": "this daemon has no camera"},
+    409: {"description": "a calibration capture is already running"},
+    413: {"description": "the body, or one uploaded image, is over the size limit"},
+    415: {"description": "the body is neither JSON nor multipart/form-data"},
+    422: {
+        "model": ErrorResponse,
+        "description": "invalid parameters, an upload that is not a usable image, or no board "
+        "found in enough views",
+    },
+    503: {"description": "the camera gave too few frames in `timeout_s`"},
+}
+
+UPLOAD_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "required": ["files", "square_mm"],
+    "properties": {
+        "files": {
+            "type": "array",
+            "items": {"type": "string", "format": "binary"},
+            "minItems": MIN_VIEWS,
+            "description": "PNG, JPEG or BMP photos of the board, all the same size",
+        },
+        "pattern": {"type": "string", "default": "9x6", "description": "inner corners"},
+        "square_mm": {"type": "number", "exclusiveMinimum": 0, "maximum": 500},
+        "apply": {"type": "boolean", "default": True},
+    },
+}
+
+
+# --------------------------------------------------------------------- routes
+
+
+def router() -> APIRouter:
+    api = APIRouter(prefix="/api/calibration", tags=["calibration"])
+
+    @api.get("", response_model=CalibrationView | None)
+    async def active(services: ServicesDep) -> CalibrationView | None:
+        """The calibration in force: when and how it was made, RMS px, intrinsics, px/mm; or
+        null when the camera is uncalibrated or there is no camera."""
+        camera = services.camera
+        if camera is None or not isinstance(camera, Calibratable):
+            return None
+        info = camera.calibration_info()
+        return None if info is None else CalibrationView.model_validate(info)
+
+    @api.post(
+        "/camera",
+        response_model=CalibrationView,
+        dependencies=[TokenDep],
+        responses=POST_RESPONSES,
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {
+                    "application/json": {"schema": CaptureRequest.model_json_schema()},
+                    "multipart/form-data": {"schema": UPLOAD_SCHEMA},
+                },
+            }
+        },
+    )
+    async def calibrate(request: Request, services: ServicesDep) -> CalibrationView:
+        """Calibrate the camera from a checkerboard, and (unless `apply` is false) store the
+        result and use it from the next frame.
+
+        JSON `{views, pattern, square_mm, interval_s, timeout_s}` captures `views` frames from
+        the running camera, `interval_s` apart: hold the board in view and move it between
+        views, one of them flat on the CDM plane (the twin shows a board by itself). Multipart
+        uploads photos instead: `files` (3 or more), `pattern`, `square_mm`."""
+        camera = calibratable(services)
+        kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if kind == "application/json":
+            result, apply = await _capture(camera, await request.body())
+        elif kind == "multipart/form-data":
+            result, apply = await _upload(camera, request)
+        else:
+            raise HTTPException(
+                status.HTTP_415_UNSUPPORTED_MEDIA_TYPE,
+                f"content type {kind or 'none'}: send application/json {{views, pattern,"
+                " square_mm}} to capture from the camera, or multipart/form-data with image"
+                " files, pattern and square_mm to upload photos",
+            )
+        if not apply:
+            return CalibrationView(
+                source="calibrated",
+                description=f"checkerboard calibration from {result.n_views} views, not applied",
+                **result.to_dict(),
+            )
+        camera.apply(result)
+        info = camera.calibration_info()
+        assert info is not None  # a calibration was just applied
+        return CalibrationView.model_validate(info)
+
+    return api
+
+
+# --------------------------------------------------------------------- capture
+
+
+async def _capture(camera: Calibratable, body: bytes) -> tuple[CameraCalibration, bool]:
+    try:
+        spec = CaptureRequest.model_validate_json(body)
+    except ValidationError as exc:
+        raise _validation_error(exc) from None
+    if camera.capturing:
+        raise HTTPException(status.HTTP_409_CONFLICT, "a calibration capture is already running")
+    try:
+        result = await camera.capture_calibration(
+            spec.views,
+            parse_pattern(spec.pattern),
+            spec.square_mm,
+            spec.timeout_s,
+            interval_s=spec.interval_s,
+        )
+    except CalibrationError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+    except TimeoutError as exc:  # the camera gave too few frames
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from exc
+    return result, spec.apply
+
+
+# --------------------------------------------------------------------- upload
+
+
+class _Rejected(Exception):
+    def __init__(self, code: int, detail: str) -> None:
+        super().__init__(detail)
+        self.code = code
+        self.detail = detail
+
+
+async def _upload(camera: Calibratable, request: Request) -> tuple[CameraCalibration, bool]:
+    try:
+        form = await request.form(max_files=MAX_VIEWS, max_fields=8, max_part_size=64 * 1024)
+    except StarletteHTTPException as exc:  # the multipart parser's 400
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT, f"malformed multipart body: {exc.detail}"
+        ) from None
+    try:
+        files: list[UploadFile] = []
+        fields: dict[str, str] = {}
+        for key, value in form.multi_items():
+            if key not in FORM_FIELDS:
+                raise _Rejected(
+                    422, f"unknown form field {key!r} (expected {', '.join(FORM_FIELDS)})"
+                )
+            if key == "files":
+                if not isinstance(value, UploadFile):
+                    raise _Rejected(422, "'files' must be file uploads, not text fields")
+                files.append(value)
+            elif isinstance(value, UploadFile):
+                raise _Rejected(422, f"{key!r} must be a text field, not a file")
+            else:
+                fields[key] = value
+        try:
+            options = UploadFields.model_validate(fields)
+        except ValidationError as exc:
+            raise _validation_error(exc) from None
+        if len(files) < MIN_VIEWS:
+            raise _Rejected(
+                422, f"upload at least {MIN_VIEWS} images of the board as 'files', got {len(files)}"
+            )
+        blobs = [await _read_checked(i, f) for i, f in enumerate(files, start=1)]
+    except _Rejected as exc:
+        raise HTTPException(exc.code, exc.detail) from None
+    finally:
+        await form.close()
+    try:
+        images = await asyncio.to_thread(_decode_all, blobs)
+    except _Rejected as exc:
+        raise HTTPException(exc.code, exc.detail) from None
+    try:
+        result = await camera.calibrate_from_images(
+            images, parse_pattern(options.pattern), options.square_mm
+        )
+    except CalibrationError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+    return result, options.apply
+
+
+async def _read_checked(index: int, upload: UploadFile) -> tuple[str, bytes]:
+    name = upload.filename or f"upload{index:02d}"
+    declared = (upload.content_type or "").split(";")[0].strip().lower()
+    if declared not in IMAGE_TYPES:
+        raise _Rejected(
+            422, f"{name}: content type {declared or 'none'} is not a PNG, JPEG or BMP image"
+        )
+    data = await upload.read(MAX_IMAGE_BYTES + 1)
+    if len(data) > MAX_IMAGE_BYTES:
+        raise _Rejected(413, f"{name}: over the limit of {MAX_IMAGE_BYTES} bytes an image")
+    return name, data
+
+
+def _decode_all(blobs: list[tuple[str, bytes]]) -> list[tuple[str, Image]]:
+    return [(name, _decode(name, data)) for name, data in blobs]
+
+
+def _decode(name: str, data: bytes) -> Image:
+    header = image_header(data)
+    if header is None:
+        raise _Rejected(422, f"{name}: not a PNG, JPEG or BMP image")
+    kind, width, height = header
+    if width <= 0 or height <= 0 or width * height > MAX_IMAGE_PIXELS:
+        raise _Rejected(
+            422, f"{name}: a {width}x{height} {kind} is outside 1..{MAX_IMAGE_PIXELS} pixels"
+        )
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise _Rejected(422, f"{name}: a damaged {kind} that cannot be decoded")
+    return np.asarray(image, dtype=np.uint8)
+
+
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def image_header(data: bytes) -> tuple[str, int, int] | None:
+    """``(format, width, height)`` read from a PNG, JPEG or BMP header, without decoding."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+        return "PNG", int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] == b"BM" and len(data) >= 26:
+        if int.from_bytes(data[14:18], "little") == 12:  # OS/2 core header: 16-bit sizes
+            return (
+                "BMP",
+                int.from_bytes(data[18:20], "little"),
+                int.from_bytes(data[20:22], "little"),
+            )
+        width = int.from_bytes(data[18:22], "little", signed=True)
+        height = abs(int.from_bytes(data[22:26], "little", signed=True))
+        return "BMP", width, height
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_header(data)
+    return None
+
+
+def _jpeg_header(data: bytes) -> tuple[str, int, int] | None:
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            height = int.from_bytes(data[i + 5 : i + 7], "big")
+            width = int.from_bytes(data[i + 7 : i + 9], "big")
+            return "JPEG", width, height
+        if length < 2:
+            return None
+        i += 2 + length
+    return None
+
+
+def _validation_error(exc: ValidationError) -> RequestValidationError:
+    errors = exc.errors(include_url=False)
+    return RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in errors])
