@@ -3,7 +3,7 @@
 set -euo pipefail
 need=()
 command -v chromium >/dev/null 2>&1 || need+=(chromium)
-if [ -x scripts/install-firmware-deps.sh ]; then
+if [ -f scripts/install-firmware-deps.sh ]; then
   bash scripts/install-firmware-deps.sh
 fi
 if [ ${#need[@]} -gt 0 ]; then
