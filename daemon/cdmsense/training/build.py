@@ -27,14 +27,12 @@ from typing import Any
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.estimator.timing import time_model
 from cdmsense.training.dataset import Dataset, inputs_of, load_dataset
-from cdmsense.training.train import TrainConfig, train_model, write_int8
+from cdmsense.training.train import VARIANT_DEFAULTS, TrainConfig, train_model, write_int8
 
-PAPER = TrainConfig(variant="paper", width=1024, epochs=40, batch_size=128, lr=1e-3,
-                    patience=15, threads=1, name="paper", int8=True)
-FAST = TrainConfig(variant="fast", width=128, epochs=100, batch_size=64, lr=3e-3, patience=25,
-                   threads=1, name="fast", int8=True)
-FULL = TrainConfig(variant="full", width=256, epochs=80, batch_size=64, lr=3e-3, patience=25,
-                   threads=1, name="full")
+PAPER = TrainConfig(variant="paper", **VARIANT_DEFAULTS["paper"], threads=1, name="paper",
+                    int8=True)
+FAST = TrainConfig(variant="fast", **VARIANT_DEFAULTS["fast"], threads=1, name="fast", int8=True)
+FULL = TrainConfig(variant="full", **VARIANT_DEFAULTS["full"], threads=1, name="full")
 SWEEP_WIDTHS = (64, 256, 512)
 
 
@@ -92,7 +90,7 @@ def build(data_path: Path, out: Path, sweep_dir: Path, *, seed: int = 0, sweep: 
             cfg = replace(FAST, seed=seed, width=width, name=f"w{width}", int8=False,
                           epochs=PAPER.epochs if width >= 512 else FAST.epochs,
                           batch_size=PAPER.batch_size if width >= 512 else FAST.batch_size,
-                          lr=PAPER.lr if width >= 512 else FAST.lr)
+                          lr=1e-3 if width >= 256 else FAST.lr)
             r = train_model(data, sweep_dir, cfg, progress=progress, report=False)
             paths.append(r.onnx_path)
     rows = [_row(p, data, test_names, repeats) for p in paths]

@@ -75,6 +75,14 @@ class Trial:
     def rows(self) -> int:
         return len(self.inputs)
 
+    @property
+    def digest(self) -> str:
+        """Content hash of the trial's numbers (the same for its paper and full CSV)."""
+        h = hashlib.sha256()
+        h.update(np.round(self.inputs, 6).astype(np.float64).tobytes())
+        h.update(np.round(self.joints_mm, 6).astype(np.float64).tobytes())
+        return h.hexdigest()[:16]
+
 
 @dataclass(frozen=True, slots=True)
 class Dataset:
@@ -102,6 +110,7 @@ class Dataset:
             "path": str(self.path), "kind": self.kind, "source": self.source,
             "manifest_sha256": self.manifest_sha256, "content_sha256": self.content_sha256,
             "trials": len(self.trials), "rows": sum(t.rows for t in self.trials),
+            "trial_digests": {t.name: t.digest for t in self.trials},
         }
 
 
@@ -113,15 +122,17 @@ class Split:
     train: tuple[str, ...]
     validation: tuple[str, ...]
     test: tuple[str, ...]
+    pinned_to_train: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
-        return {"by": "trial", "seed": self.seed, "train": list(self.train),
-                "validation": list(self.validation), "test": list(self.test)}
+        return {"by": "trial", "stratified_by": "section", "seed": self.seed,
+                "train": list(self.train), "validation": list(self.validation),
+                "test": list(self.test), "pinned_to_train": list(self.pinned_to_train)}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Split:
         return cls(int(data["seed"]), tuple(data["train"]), tuple(data["validation"]),
-                   tuple(data["test"]))
+                   tuple(data["test"]), tuple(data.get("pinned_to_train", ())))
 
 
 # --- samples ------------------------------------------------------------------------------
@@ -162,36 +173,48 @@ def joints_of(trials: Sequence[Trial]) -> FloatArray:
 
 
 def split_by_trial(trials: Sequence[Trial], seed: int, *, validation_fraction: float = 0.2,
-                   test_fraction: float = 0.2) -> Split:
+                   test_fraction: float = 0.2, first_to_train: bool = True) -> Split:
     """Seeded split by trial, stratified by section.
 
     Per section, its trials are shuffled; with three or more, at least one goes to test and one
     to validation (round(fraction · n) otherwise); the rest train. With two, one trains and one
     tests; with one, it trains. The default campaign (3 repeats) gives 5 / 5 / 5.
+
+    ``first_to_train``: the campaign's first trial (the first in file order) always trains. It
+    is the only one that starts on sensors never bent before: the RFS keeps about 0.015 rad of
+    play once bent, so every later trial reads ~8 ADC counts higher when straight, and the
+    daemon meets the virgin state only until the first bend. Validating on it made early
+    stopping chase that one trial (the full-shape model stopped at epoch 7 of 80).
     """
     rng = np.random.default_rng(seed)
-    train: list[str] = []
+    pinned = trials[0].name if first_to_train and trials else None
+    train: list[str] = [] if pinned is None else [pinned]
     val: list[str] = []
     test: list[str] = []
     for section in sorted({t.section for t in trials}):
         names = sorted(t.name for t in trials if t.section == section)
         order = [names[i] for i in rng.permutation(len(names))]
-        n = len(order)
+        if pinned in order:
+            order.remove(pinned)
+            n = len(order) + 1  # the pinned trial counts toward the section's share
+        else:
+            n = len(order)
         if n >= 3:
-            n_test = max(1, round(test_fraction * n))
-            n_val = max(1, round(validation_fraction * n))
-            n_test = min(n_test, n - 2)
-            n_val = min(n_val, n - n_test - 1)
+            n_test = min(max(1, round(test_fraction * n)), n - 2)
+            n_val = min(max(1, round(validation_fraction * n)), n - n_test - 1)
         elif n == 2:
             n_test, n_val = 1, 0
         else:
             n_test, n_val = 0, 0
+        n_test = min(n_test, len(order))
+        n_val = min(n_val, len(order) - n_test)
         test += order[:n_test]
         val += order[n_test:n_test + n_val]
         train += order[n_test + n_val:]
     if not train:
         raise DatasetError("no trial left to train on")
-    return Split(seed, tuple(sorted(train)), tuple(sorted(val)), tuple(sorted(test)))
+    return Split(seed, tuple(sorted(train)), tuple(sorted(val)), tuple(sorted(test)),
+                 (pinned,) if pinned else ())
 
 
 # --- loading ------------------------------------------------------------------------------

@@ -80,6 +80,18 @@ def _evaluation_plan(model: OnnxModel, data: Dataset) -> tuple[list[Trial], list
         return (data.subset(split.test), data.subset(split.train),
                 "the model's own dataset: its held-out test trials; baselines fitted on its "
                 "training trials")
+    digests: dict[str, str] = ds.get("trial_digests") or {}
+    seen = ({digests[n] for n in (*split.train, *split.validation) if n in digests}
+            if split is not None else set())
+    trained = {digests[n] for n in split.train if n in digests} if split is not None else set()
+    unseen = [t for t in data.trials if t.digest not in seen]
+    known_train = [t for t in data.trials if t.digest in trained]
+    skipped = len(data.trials) - len(unseen)
+    note = (f" ({skipped} trial(s) the model was trained or validated on left out)"
+            if skipped else "")
+    if not unseen:
+        raise DatasetError(f"{data.path}: every trial in it was used to train or validate "
+                           f"{model.name}; nothing held out to evaluate on")
     train_data: Dataset | None = None
     path = ds.get("path")
     if split is not None and path and Path(path).exists():
@@ -90,13 +102,17 @@ def _evaluation_plan(model: OnnxModel, data: Dataset) -> tuple[list[Trial], list
         except DatasetError:
             train_data = None
     if train_data is not None and split is not None:
-        return (list(data.trials), train_data.subset(split.train),
-                f"every trial of this dataset; baselines fitted on the model's training "
+        return (unseen, train_data.subset(split.train),
+                f"every trial of this dataset{note}; baselines fitted on the model's training "
                 f"trials ({path})")
+    if known_train:
+        return (unseen, known_train,
+                f"every trial of this dataset{note}; baselines fitted on the model's training "
+                f"trials found in it")
     seed = split.seed if split is not None else 0
-    own = split_by_trial(data.trials, seed)
-    test = data.subset(own.test) or list(data.trials)
-    return (test, data.subset(own.train),
+    own = split_by_trial(unseen, seed)
+    test = [t for t in unseen if t.name in own.test] or unseen
+    return (test, [t for t in unseen if t.name in own.train],
             f"the model's training data is not at hand: this dataset split by trial (seed "
             f"{seed}); everything scored on its test trials, baselines fitted on its training "
             f"trials")
@@ -263,12 +279,12 @@ def evaluate_command(model: Path, csv: Path, as_json: bool) -> int:
     try:
         onnx = OnnxModel(Path(model))
         data = load_dataset(Path(csv))
+        own = onnx.sidecar.raw.get("dataset", {}).get("content_sha256") == data.content_sha256
+        suffix = "" if own else f"-{Path(csv).stem}"
+        paths = write_report(onnx.path, data, None, suffix, model=onnx)
     except (ModelError, DatasetError) as exc:
         print(f"cdmsense evaluate: {exc}", file=sys.stderr)
         return 1
-    own = onnx.sidecar.raw.get("dataset", {}).get("content_sha256") == data.content_sha256
-    suffix = "" if own else f"-{Path(csv).stem}"
-    paths = write_report(onnx.path, data, None, suffix, model=onnx)
     report = json.loads(paths[1].read_text())
     if as_json:
         print(json.dumps(report, indent=2))

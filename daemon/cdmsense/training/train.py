@@ -49,6 +49,13 @@ FloatArray = npt.NDArray[np.float64]
 TRAIN_EXTRA_HINT = ("cdmsense train needs PyTorch, which is not installed: install the train "
                     "extra (pip install 'cdmsense[train]', or `make test` in a checkout)")
 DEFAULT_WIDTH: dict[str, int] = {"paper": 1024, "fast": 128, "full": 256}
+# What `make model` uses, and `cdmsense train` when not told otherwise. Width 1024 wants a
+# larger batch for speed and a gentler rate; at width >= 256, 3e-3 made runs jumpy.
+VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "paper": {"width": 1024, "epochs": 40, "batch_size": 128, "lr": 1e-3, "patience": 15},
+    "fast": {"width": 128, "epochs": 100, "batch_size": 64, "lr": 3e-3, "patience": 25},
+    "full": {"width": 256, "epochs": 60, "batch_size": 64, "lr": 1e-3, "patience": 25},
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +72,9 @@ class TrainConfig:
     test_fraction: float = 0.2
     name: str | None = None
     int8: bool = False  # also write <name>-int8.onnx (dynamic int8 quantisation)
+    # Gaussian noise added to the whitened training inputs (a regulariser; 0 = off).
+    input_noise: float = 0.0
+    weight_decay: float = 0.0
 
     @property
     def resolved_width(self) -> int:
@@ -202,7 +212,7 @@ def train_model(data: Dataset | Path, out_dir: Path, config: TrainConfig, *,
     xt, yt = z_in(x_tr), z_out(y_tr)
     xv, yv = z_in(x_va), z_out(y_va)
     batches = math.ceil(len(xt) / config.batch_size)
-    opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr,
                                                 total_steps=config.epochs * batches)
     history = History()
@@ -223,7 +233,10 @@ def train_model(data: Dataset | Path, out_dir: Path, config: TrainConfig, *,
             for i in range(0, len(xt), config.batch_size):
                 idx = perm[i:i + config.batch_size]
                 opt.zero_grad(set_to_none=True)
-                loss: Any = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+                xb = xt[idx]
+                if config.input_noise > 0:
+                    xb = xb + config.input_noise * torch.randn(xb.shape, generator=gen)
+                loss: Any = torch.mean((net(xb) - yt[idx]) ** 2)
                 loss.backward()
                 opt.step()
                 sched.step()
@@ -335,21 +348,29 @@ def write_int8(data_bytes: bytes, sidecar: dict[str, Any], out_dir: Path, name: 
 
 
 def train_command(data: Path, out: Path, variant: str = "paper", width: int | None = None,
-                  epochs: int = 60, seed: int = 0, batch_size: int = 64, lr: float = 3e-3,
-                  patience: int = 20, threads: int = 2, name: str | None = None,
-                  int8: bool = False, progress: bool = True) -> int:
-    """``cdmsense train --data PATH --out DIR [--variant paper|fast|full] ...``; exit code."""
+                  epochs: int | None = None, seed: int = 0, batch_size: int | None = None,
+                  lr: float | None = None, patience: int | None = None, threads: int = 2,
+                  name: str | None = None, int8: bool = False, progress: bool = True) -> int:
+    """``cdmsense train --data PATH --out DIR [--variant paper|fast|full] ...``; exit code.
+
+    Unset options take the variant's defaults (:data:`VARIANT_DEFAULTS`). Writes
+    ``<name>.onnx`` + ``.json`` sidecar, Fig. 6/7/8 and the report into ``out``; returns 0, 1 for
+    bad data, 2 without torch or for an unknown variant.
+    """
     try:
         import torch  # noqa: F401
     except ImportError:
         print(TRAIN_EXTRA_HINT, file=sys.stderr)
         return 2
-    if variant not in DEFAULT_WIDTH:
+    if variant not in VARIANT_DEFAULTS:
         print(f"unknown variant {variant!r}: paper, fast or full", file=sys.stderr)
         return 2
-    config = TrainConfig(variant=variant, width=width, epochs=epochs,  # type: ignore[arg-type]
-                         seed=seed, batch_size=batch_size, lr=lr, patience=patience,
-                         threads=threads, name=name, int8=int8)
+    given = {"width": width, "epochs": epochs, "batch_size": batch_size, "lr": lr,
+             "patience": patience}
+    settings: dict[str, Any] = {k: (v if v is not None else VARIANT_DEFAULTS[variant][k])
+                                for k, v in given.items()}
+    config = TrainConfig(variant=variant, seed=seed, threads=threads,  # type: ignore[arg-type]
+                         name=name, int8=int8, **settings)
     try:
         result = train_model(data, out, config, progress=progress)
     except DatasetError as exc:

@@ -109,3 +109,13 @@ def test_split_is_by_trial_stratified_and_seeded(small_archive: Path) -> None:
     for names in parts:
         assert sorted(ds.trial(n).section for n in names) == [1, 2, 3, 4, 5]
     assert a.as_dict()["by"] == "trial"
+
+
+def test_the_campaigns_first_trial_always_trains(small_archive: Path) -> None:
+    ds = load_dataset(small_archive)
+    first = ds.trials[0].name
+    for seed in range(6):
+        split = split_by_trial(ds.trials, seed)
+        assert first in split.train and split.pinned_to_train == (first,)
+    free = split_by_trial(ds.trials, 0, first_to_train=False)
+    assert free.pinned_to_train == ()
