@@ -390,13 +390,16 @@ def main(argv: list[str] | None = None) -> int:
                     rss_end = daemon.rss_kb()
                 finally:
                     stalled.close()
-                rows += [base, after]
+                again = measure(rig, daemon, 200, 10, seconds=args.seconds, warmup_s=args.warmup,
+                                per_process=args.per_process, note="after it left")
+                rows += [base, after, again]
                 change = 100 * (after.p99_ms - base.p99_ms) / base.p99_ms
                 stall_summary = (
                     f"stalled client: others' p99 {base.p99_ms:.2f} -> {after.p99_ms:.2f} ms "
                     f"({change:+.1f} %); daemon RSS {rss_start / 1024:.1f} MB when it stalled, "
                     f"{rss_filled / 1024:.1f} MB {args.stall_s:.0f} s later, "
-                    f"{rss_end / 1024:.1f} MB after the measurement")
+                    f"{rss_end / 1024:.1f} MB after the measurement; p99 {again.p99_ms:.2f} ms "
+                    "once it left (the spread between runs)")
         finally:
             daemon.stop()
             rig.close()
