@@ -27,7 +27,7 @@ class StepParams(BaseModel):
     # Declared before max_steps so that max_steps can be checked against it.
     increment: Annotated[int, Field(ge=1, le=100)] = Field(
         10, description="steps between rows (1..100)")
-    max_steps: Annotated[int, Field(ge=10, le=1440)] = Field(
+    max_steps: Annotated[int, Field(ge=10, le=1440, validate_default=True)] = Field(
         1440, description="peak tendon displacement, steps (10..1440, a multiple of increment)")
     settle_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = Field(
         0.5, description="stabilisation after each DONE before sampling, s (0..10)")
