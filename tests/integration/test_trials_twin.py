@@ -201,18 +201,67 @@ async def test_a_pulled_cable_pauses_and_resumes_with_no_duplicate_or_missing_ro
         assert ("paused", "link_lost") in states and ("running", "resume") in states
 
 
+class DoneEatingPort:
+    """A cable that loses the DONE of every MOVE away from 0 (fault injection at the port)."""
+
+    def __init__(self, port: Any) -> None:
+        self._port = port
+        self._eat: set[bytes] = set()
+        self._partial = b""
+
+    async def write(self, data: bytes) -> None:
+        for line in data.split(b"\n"):
+            fields = line.split(b"*")[0].split(b",")
+            if fields[0] == b"$MOVE" and len(fields) == 4 and fields[3] != b"0":
+                self._eat.add(fields[1])
+        await self._port.write(data)
+
+    async def read(self) -> bytes:
+        while True:
+            data = self._partial + await self._port.read()
+            *lines, self._partial = data.split(b"\n")
+            kept = [ln for ln in lines
+                    if not (ln.startswith(b"$DONE,") and ln[6:].split(b"*")[0] in self._eat)]
+            if kept:
+                return b"".join(ln + b"\n" for ln in kept)
+
+    async def close(self) -> None:
+        await self._port.close()
+
+
+class DoneEatingOpener:
+    def __init__(self, opener: Any) -> None:
+        self._opener = opener
+        self.description = opener.description
+
+    async def open(self) -> DoneEatingPort:
+        return DoneEatingPort(await self._opener.open())
+
+
 async def test_a_done_that_never_comes_fails_after_retries(tmp_path: Path) -> None:
-    # Real time: a 10-step move takes 25 ms, far beyond the 2 ms this runner waits for DONE.
-    config = RunnerConfig(move_timeout_s=0.002, move_retries=2, link_backoff_s=0.02,
-                          section_depths_mm=(0.2,) * 5)  # the racks start at 0: a short slide
-    async with bench(tmp_path, scale=1.0, config=config) as b:
-        record = b.manager.submit(TrialSpec(section=1, **{**SMALL, "settle_s": 0.0}))
-        done = await b.manager.wait_trial(record.id, timeout_s=20)
-        assert done.state == "failed"
-        assert "never reported DONE after 3 attempts" in done.reason
-        assert done.done_rows == 1  # step 0 needs no motion
-        await asyncio.sleep(0.1)
-        assert b.twin.world.actuator_steps() == (0, 0)
+    clock = MonotonicClock(SCALE)
+    config = RunnerConfig(move_timeout_s=0.05, move_retries=2, link_backoff_s=0.02)
+    async with running_inprocess_twin(twin_params(), clock, closed_error=PortClosed) as twin:
+        link = RigLink(DoneEatingOpener(twin.opener), link_timing(SCALE))
+        link_task = asyncio.create_task(link.run(), name="rig-link")
+        store = Store.open(tmp_path)
+        manager = TrialManager(store, link, clock=clock, config=config)
+        try:
+            await link.wait_connected(5)
+            await manager.start()
+            record = manager.submit(TrialSpec(section=1, **SMALL))
+            done = await manager.wait_trial(record.id, timeout_s=20)
+            assert done.state == "failed"
+            assert "step 1: MOVE A to 10 steps never reported DONE after 3 attempts" in done.reason
+            assert done.done_rows == 1  # step 0 needs no motion
+            assert "not returned" not in done.reason
+            assert twin.world.actuator_steps() == (0, 0)
+        finally:
+            await manager.stop()
+            link_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await link_task
+            store.close()
 
 
 async def test_trials_run_one_after_another(tmp_path: Path) -> None:

@@ -98,14 +98,21 @@ class TrialManager:
     async def run(self) -> None:
         """Run queued trials one after another, until cancelled."""
         while True:
-            trial = self._next_runnable()
-            if trial is None:
-                self._wake.clear()
+            try:
                 trial = self._next_runnable()
                 if trial is None:
-                    await self._wake.wait()
-                    continue
-            await self._run_one(trial)
+                    self._wake.clear()
+                    trial = self._next_runnable()
+                    if trial is None:
+                        await self._wake.wait()
+                        continue
+                await self._run_one(trial)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                # A bug or a store fault must not stop the queue for good: log it, breathe, retry.
+                log.exception("trial queue: unexpected error; retrying in 1 s")
+                await asyncio.sleep(1.0)
 
     async def _run_one(self, trial: TrialRecord) -> None:
         control = TrialControl(trial.id)

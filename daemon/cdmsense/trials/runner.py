@@ -22,6 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from pydantic import ValidationError
+
 from cdmsense.clock import Clock, MonotonicClock
 from cdmsense.protocol import Actuator, Sample
 from cdmsense.rig.errors import (
@@ -43,7 +45,7 @@ from cdmsense.trials.averaging import (
 )
 from cdmsense.trials.ports import EventSink, GroundTruthSource, TrialRig
 from cdmsense.trials.spec import Step, TrialSpec, step_plan
-from cdmsense.trials.states import Event, TrialState
+from cdmsense.trials.states import Event, InvalidTransition, TrialState
 
 log = logging.getLogger(__name__)
 
@@ -201,9 +203,18 @@ class TrialRunner:
 
     async def run(self, trial: TrialRecord, control: TrialControl) -> None:
         """Run ``trial`` from its first uncommitted row to an end state; never raises."""
-        spec = TrialSpec.model_validate(trial.spec)
+        try:
+            spec = TrialSpec.model_validate(trial.spec)
+        except ValidationError as exc:  # a database edited by hand, or by a future version
+            self._transition(trial.id, "start", "")
+            self._transition(trial.id, "fail", f"the stored trial spec is invalid: {exc}")
+            return
         run = _Run(trial.id, spec, step_plan(spec), control, t0=self.clock.now())
-        self._transition(trial.id, "start", "")
+        try:
+            self._transition(trial.id, "start", "")
+        except InvalidTransition as exc:  # aborted between leaving the queue and starting
+            log.info("trial %d not started: %s", trial.id, exc)
+            return
         end: Event = "interrupt"
         reason = "the trial task was cancelled"
         watcher = asyncio.create_task(self._watch_estop(control),
