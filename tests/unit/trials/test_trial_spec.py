@@ -102,3 +102,11 @@ def test_campaign_validation() -> None:
     custom = CampaignSpec.model_validate(
         {"trials": [{"section": 2, "direction": "negative", "max_steps": 100}]})
     assert [t.section for t in custom.trial_specs()] == [2]
+
+
+def test_the_default_max_steps_is_checked_against_a_given_increment() -> None:
+    with pytest.raises(ValidationError) as info:
+        TrialSpec(section=1, increment=7)  # 1440 is not a multiple of 7
+    assert info.value.errors()[0]["loc"] == ("max_steps",)
+    with pytest.raises(ValidationError):
+        CampaignSpec(increment=7)
