@@ -362,11 +362,19 @@ async def test_a_stopped_daemon_interrupts_the_trial_and_resume_continues(
 async def test_a_campaign_runs_its_trials_and_archives_them(tmp_path: Path) -> None:
     async with bench(tmp_path) as b:
         spec = CampaignSpec(sections=[1, 4], repeats=1, **{**SMALL, "max_steps": 50})
+        events = b.hub.subscribe(4096)
         campaign = b.manager.submit_campaign(spec)
         status = b.manager.campaign_status(campaign.id)
         assert status["progress"]["trials_total"] == 2 and status["state"] == "queued"
         done = await b.manager.wait_campaign(campaign.id, timeout_s=30)
         assert done.state == "completed", done.reason
+        progress = [e for e in (events.get_nowait() for _ in range(events.pending()))
+                    if e["topic"] == "campaign.progress"]
+        events.close()
+        dones = [e["done"] for e in progress]
+        assert dones == sorted(dones) and dones[-1] == 22 and len(dones) >= 22
+        assert all(e["total"] == 22 and e["trials_total"] == 2 for e in progress)
+        assert progress[-1]["trials_done"] == 2
         status = b.manager.campaign_status(campaign.id)
         assert status["progress"] == {"trials_done": 2, "trials_total": 2, "done": 22,
                                       "total": 22}
