@@ -2,8 +2,11 @@
 
 Each client gets its own bounded queue of frames where the newest wins (``queue`` 1..8,
 default 2), and its own sender task: a slow or stalled client skips frames and never slows the
-daemon or the other clients. Every frame is serialised once, by the stream, for all clients.
-``max_hz`` thins a client's stream (it then gets the newest frame at most that often).
+daemon or the other clients. Every frame is serialised once, by the stream, for all clients:
+to JSON and to the WebSocket frame. While a client keeps up (its queue empty, its socket
+accepting), the frame is written to its socket as it is published, with no task switch; the
+queue and the sender take over while its socket is full or its ``max_hz`` (which thins its
+stream to the newest frame at most that often) holds it back.
 
 The stream itself is :class:`cdmsense.shape.ShapeStream`. The service runs it when it has one
 (``services.shape``); otherwise this router's lifespan builds one from the services and runs it
@@ -17,9 +20,9 @@ import contextlib
 import logging
 import socket
 import time
+from collections import deque
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from dataclasses import dataclass, field
 from itertools import count
 from typing import Annotated, Any
 
@@ -28,7 +31,6 @@ from starlette.websockets import WebSocketDisconnect
 from websockets.exceptions import ConnectionClosed
 
 from cdmsense.api.wsauth import accept_checked
-from cdmsense.bus import Subscription
 from cdmsense.shape import ShapeFrame, ShapeStream
 from cdmsense.shape.ports import TruthCamera
 
@@ -37,26 +39,71 @@ log = logging.getLogger(__name__)
 MAX_QUEUE = 8
 
 
-@dataclass
 class ShapeClient:
-    """One connected ``/ws/shape`` client, as ``GET /api/shape`` reports it."""
+    """One connected ``/ws/shape`` client: its queue, where the newest frame wins, and its
+    counters, as ``GET /api/shape`` reports them."""
 
-    id: int
-    peer: str
-    queue: int
-    max_hz: float | None
-    nodelay: bool
-    sub: Subscription[ShapeFrame]
-    connected_at: float = field(default_factory=time.time)
-    sent: int = 0
-    direct: bool = False
+    def __init__(self, ident: int, peer: str, queue: int, max_hz: float | None, nodelay: bool,
+                 direct: DirectWriter | None) -> None:
+        self.id = ident
+        self.peer = peer
+        self.queue = queue
+        self.max_hz = max_hz
+        self.nodelay = nodelay
+        self.direct = direct
+        self.connected_at = time.time()
+        self.sent = 0
+        self.skipped = 0
+        self.pending: deque[ShapeFrame] = deque(maxlen=queue)
+        self.wake = asyncio.Event()
+        self._interval_s = 0.0 if max_hz is None else 1.0 / max_hz
+        self._next_at = 0.0
+
+    def offer(self, frame: ShapeFrame) -> None:
+        """Called by the stream as it publishes: write now if the client keeps up, else queue."""
+        direct = self.direct
+        if not self.pending and direct is not None and direct.ready():
+            now = time.monotonic()
+            if now >= self._next_at:
+                direct.write_now(frame.ws_frame)
+                self._sent_at(now)
+                return
+        if len(self.pending) == self.queue:
+            self.skipped += 1  # the oldest queued frame gives way to this newer one
+        self.pending.append(frame)
+        self.wake.set()
+
+    def _sent_at(self, now: float) -> None:
+        self.sent += 1
+        if self._interval_s:
+            self._next_at = now + self._interval_s
+
+    async def run(self, websocket: WebSocket) -> None:
+        """The slow path: send what is queued, waiting for the socket or the rate limit."""
+        try:
+            while True:
+                await self.wake.wait()
+                self.wake.clear()
+                while self.pending:
+                    delay = self._next_at - time.monotonic()
+                    if delay > 0:
+                        await asyncio.sleep(delay)  # newer frames replace older ones meanwhile
+                    frame = self.pending.popleft()
+                    if self.direct is not None:
+                        if not await self.direct.write(frame.ws_frame):
+                            return
+                    else:
+                        await websocket.send({"type": "websocket.send", "text": frame.text})
+                    self._sent_at(time.monotonic())
+        except (WebSocketDisconnect, RuntimeError, ConnectionError, ConnectionClosed):
+            return  # the client went away mid-send; the receiver notices too
 
     def report(self) -> dict[str, Any]:
         """JSON-ready; ``skipped`` counts frames replaced by newer ones before they were sent."""
         return {"id": self.id, "peer": self.peer, "queue": self.queue, "max_hz": self.max_hz,
-                "nodelay": self.nodelay, "direct": self.direct,
-                "connected_at": self.connected_at, "sent": self.sent,
-                "skipped": self.sub.dropped, "pending": self.sub.pending()}
+                "nodelay": self.nodelay, "direct": self.direct is not None,
+                "connected_at": self.connected_at, "sent": self.sent, "skipped": self.skipped,
+                "pending": len(self.pending)}
 
 
 class ShapeHub:
@@ -101,11 +148,11 @@ def router() -> APIRouter:
                                   reason="shape stream not running")
             return
         peer = f"{websocket.client.host}:{websocket.client.port}" if websocket.client else "?"
-        sub = hub.stream.subscribe(maxsize=queue)
-        client = ShapeClient(hub.new_id(), peer, queue, max_hz, set_nodelay(websocket), sub)
+        client = ShapeClient(hub.new_id(), peer, queue, max_hz, set_nodelay(websocket),
+                             DirectWriter.find(websocket))
         hub.clients[client.id] = client
-        sender = asyncio.create_task(_send_frames(websocket, client),
-                                     name=f"ws-shape-{client.id}-send")
+        remove_sink = hub.stream.add_sink(client.offer)
+        sender = asyncio.create_task(client.run(websocket), name=f"ws-shape-{client.id}-send")
         receiver = asyncio.create_task(_drain_client(websocket),
                                        name=f"ws-shape-{client.id}-recv")
         try:
@@ -117,35 +164,10 @@ def router() -> APIRouter:
                 with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect,
                                          RuntimeError, ConnectionError):
                     await task
-            sub.close()
+            remove_sink()
             hub.clients.pop(client.id, None)
 
     return api
-
-
-async def _send_frames(websocket: WebSocket, client: ShapeClient) -> None:
-    interval_s = 0.0 if client.max_hz is None else 1.0 / client.max_hz
-    next_at = 0.0
-    send = websocket.send
-    sub = client.sub
-    direct = DirectWriter.find(websocket)
-    client.direct = direct is not None
-    try:
-        while True:
-            frame = await sub.get()
-            if direct is not None:
-                if not await direct.write(frame.ws_frame):
-                    return
-            else:
-                await send({"type": "websocket.send", "text": frame.text})
-            client.sent += 1
-            if interval_s:
-                now = time.monotonic()
-                next_at = max(next_at + interval_s, now)
-                if next_at > now:
-                    await asyncio.sleep(next_at - now)
-    except (WebSocketDisconnect, RuntimeError, ConnectionError, ConnectionClosed):
-        return  # the client went away mid-send; the receiver notices too
 
 
 async def _drain_client(websocket: WebSocket) -> None:
@@ -275,6 +297,23 @@ class DirectWriter:
         self._owner = owner
         self._kind = kind
         self.transport: asyncio.WriteTransport = owner.transport
+
+    def ready(self) -> bool:
+        """Open, and the socket's buffer below the server's high-water mark."""
+        owner = self._owner
+        if self.transport.is_closing():
+            return False
+        if self._kind == "sansio":
+            return bool(owner.writable.is_set() and not owner.disconnected
+                        and not owner.close_sent
+                        and getattr(owner.conn.state, "name", "OPEN") == "OPEN")
+        high = self.transport.get_write_buffer_limits()[1]
+        return bool(owner.state.name == "OPEN"
+                    and self.transport.get_write_buffer_size() <= high)
+
+    def write_now(self, data: bytes) -> None:
+        """Write one frame; only after :meth:`ready` said yes."""
+        self.transport.write(data)
 
     @classmethod
     def find(cls, websocket: WebSocket) -> DirectWriter | None:

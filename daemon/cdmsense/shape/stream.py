@@ -75,6 +75,7 @@ class ShapeStream:
         self._truth: list[list[float]] | None = None
         self._executor: ThreadPoolExecutor | None = None
         self._sub: Subscription[Sample] | None = None
+        self._sinks: list[Callable[[ShapeFrame], None]] = []
 
     # --- clients ------------------------------------------------------------------------------
 
@@ -82,9 +83,21 @@ class ShapeStream:
         """A client's queue: the newest ``maxsize`` frames win, older ones are skipped."""
         return self.frames.subscribe(maxsize)
 
+    def add_sink(self, sink: Callable[[ShapeFrame], None]) -> Callable[[], None]:
+        """Call ``sink(frame)`` on the loop as each frame is published (it must not block: a
+        WebSocket client writes it to its socket or into its own bounded queue); returns the
+        function that removes it, for ``finally``."""
+        self._sinks.append(sink)
+
+        def remove() -> None:
+            if sink in self._sinks:
+                self._sinks.remove(sink)
+
+        return remove
+
     @property
     def client_count(self) -> int:
-        return self.frames.subscriber_count
+        return self.frames.subscriber_count + len(self._sinks)
 
     def status(self) -> dict[str, Any]:
         return {
@@ -111,7 +124,7 @@ class ShapeStream:
                 received = time.perf_counter()
                 try:
                     await self._handle(sample, received)
-                    if self.frames.subscriber_count:
+                    if self.client_count:
                         # Samples come in bursts (several lines per read): let every client's
                         # sender take this frame before the next one replaces it in its queue.
                         await asyncio.sleep(0)
@@ -221,6 +234,11 @@ class ShapeStream:
         self.latest = frame
         self.frames_built += 1
         self.frames.publish(frame)
+        for sink in tuple(self._sinks):
+            try:
+                sink(frame)
+            except Exception:  # one client's fault must not stop the others' frames
+                log.exception("shape stream: a frame sink failed")
 
     def _read_camera(self, now: float) -> None:
         if self.camera is None:
