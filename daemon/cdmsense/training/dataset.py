@@ -180,11 +180,14 @@ def split_by_trial(trials: Sequence[Trial], seed: int, *, validation_fraction: f
     to validation (round(fraction · n) otherwise); the rest train. With two, one trains and one
     tests; with one, it trains. The default campaign (3 repeats) gives 5 / 5 / 5.
 
-    ``first_to_train``: the campaign's first trial (the first in file order) always trains. It
-    is the only one that starts on sensors never bent before: the RFS keeps about 0.015 rad of
-    play once bent, so every later trial reads ~8 ADC counts higher when straight, and the
-    daemon meets the virgin state only until the first bend. Validating on it made early
-    stopping chase that one trial (the full-shape model stopped at epoch 7 of 80).
+    ``first_to_train``: the campaign's first trial (the first in file order) is extra training
+    data, and its section's other trials are split as if it were not there (the default
+    campaign: section 1 gives 2 train + 1 test, no validation trial). It is the only trial that
+    starts on sensors never bent before: the RFS keeps about 0.015 rad of play once bent, so
+    every later trial reads ~8 ADC counts higher when straight, and the daemon meets the virgin
+    state only until the first bend. Validating on it made early stopping chase that one trial
+    (the full-shape model stopped at epoch 7 of 80, 1.24 mm); training on it alone for its
+    section doubled the joint-1 error of the paper model.
     """
     rng = np.random.default_rng(seed)
     pinned = trials[0].name if first_to_train and trials else None
@@ -195,10 +198,8 @@ def split_by_trial(trials: Sequence[Trial], seed: int, *, validation_fraction: f
         names = sorted(t.name for t in trials if t.section == section)
         order = [names[i] for i in rng.permutation(len(names))]
         if pinned in order:
-            order.remove(pinned)
-            n = len(order) + 1  # the pinned trial counts toward the section's share
-        else:
-            n = len(order)
+            order.remove(pinned)  # extra training data: the rest split as if it were not there
+        n = len(order)
         if n >= 3:
             n_test = min(max(1, round(test_fraction * n)), n - 2)
             n_val = min(max(1, round(validation_fraction * n)), n - n_test - 1)

@@ -120,8 +120,21 @@ def write_model(out_dir: Path, name: str, data: bytes, sidecar: dict[str, Any]) 
                **sidecar}
     _atomic_write(onnx_path, data)
     _atomic_write(out_dir / f"{name}.json",
-                  (json.dumps(sidecar, indent=2, allow_nan=False) + "\n").encode())
+                  (json.dumps(_json_safe(sidecar), indent=2, allow_nan=False) + "\n").encode())
     return onnx_path
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN/inf (a joint with no sample in a part of the split) become null."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
 
 
 def _atomic_write(path: Path, data: bytes) -> None:

@@ -106,8 +106,10 @@ def test_split_is_by_trial_stratified_and_seeded(small_archive: Path) -> None:
     parts = [set(a.train), set(a.validation), set(a.test)]
     assert sum(map(len, parts)) == 15 and not (parts[0] & parts[1] or parts[0] & parts[2]
                                               or parts[1] & parts[2])
-    for names in parts:
-        assert sorted(ds.trial(n).section for n in names) == [1, 2, 3, 4, 5]
+    assert sorted(ds.trial(n).section for n in a.test) == [1, 2, 3, 4, 5]
+    # Section 1's first trial (virgin sensors) is extra training data: 2 train, 1 test there.
+    assert sorted(ds.trial(n).section for n in a.train) == [1, 1, 2, 3, 4, 5]
+    assert sorted(ds.trial(n).section for n in a.validation) == [2, 3, 4, 5]
     assert a.as_dict()["by"] == "trial"
 
 

@@ -109,3 +109,23 @@ def test_train_command_reports_bad_data(tmp_path: Path,
 
 def test_dataset_fixture_is_default_protocol(small_archive: Path) -> None:
     assert len(load_dataset(small_archive).trials) == 15
+
+
+def test_evaluate_never_scores_trials_the_model_learnt_from(
+        tiny, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    import zipfile
+
+    from cdmsense.training.evaluate import evaluate_command
+
+    folder = tmp_path / "paper_only"
+    folder.mkdir()
+    with zipfile.ZipFile(tiny.dataset.path) as zf:
+        for name in zf.namelist():
+            if name.startswith("paper/"):
+                (folder / Path(name).name).write_bytes(zf.read(name))
+    assert evaluate_command(tiny.onnx_path, folder, as_json=True) == 0
+    report = json.loads(capsys.readouterr().out)
+    ev = report["evaluated_on"]
+    assert sorted(ev["trials"]) == sorted(tiny.split.test)  # the paper-layout copies
+    assert "left out" in ev["how"]
+    assert evaluate_command(tiny.onnx_path, tmp_path / "nothing", as_json=False) == 1
