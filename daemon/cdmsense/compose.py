@@ -6,32 +6,73 @@ above or below it asks.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from cdmsense.clock import Clock, MonotonicClock
 from cdmsense.config import Settings
 from cdmsense.rig.link import RigLink
 from cdmsense.rig.port import PortOpener
 from cdmsense.rig.serial_port import SerialPortOpener
 from cdmsense.service import BackgroundFactory, Services
+from cdmsense.store import Store
+from cdmsense.trials import RunnerConfig, TrialManager
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class _Rig:
+    opener: PortOpener
+    background: list[tuple[str, BackgroundFactory]]
+    identity: Callable[[], dict[str, Any]] | None = None
+    world: Any = None  # the twin's world when the rig is the twin (for its camera)
+    clock: Clock | None = None  # the twin's clock, which trials must share when it is sped up
+
+
+def _build_rig(settings: Settings) -> _Rig:
+    if settings.rig != "sim":
+        return _Rig(SerialPortOpener(settings.rig, settings.baudrate), [],
+                    identity=lambda: {"rig": {"port": settings.rig, "kind": "serial"}})
+    from cdmsense.sim.params import TwinParams
+    from cdmsense.sim.service import build_pty_twin
+
+    params = dataclasses.replace(TwinParams(), seed=settings.sim_seed)
+    clock = MonotonicClock(scale=settings.sim_time_scale)
+    twin = build_pty_twin(settings.data_dir / "sim-rig.tty", params, clock)
+    twin.open()
+    assert twin.link is not None
+
+    async def run_twin() -> None:
+        await twin.run()
+
+    def identity() -> dict[str, Any]:
+        return {"rig": {"kind": "digital twin", "time_scale": settings.sim_time_scale},
+                "twin_parameters": dataclasses.asdict(params)}
+
+    return _Rig(SerialPortOpener(str(twin.link), settings.baudrate), [("sim-rig", run_twin)],
+                identity=identity, world=twin.driver.firmware.world, clock=clock)
 
 
 def build_services(settings: Settings) -> Services:
     """Choose the hardware from the settings and wire the daemon's parts together."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    background: list[tuple[str, BackgroundFactory]] = []
-    opener: PortOpener
-    if settings.rig == "sim":
-        from cdmsense.sim.service import sim_rig_behind_pty
-
-        link_path, twin_run = sim_rig_behind_pty(settings.data_dir / "sim-rig.tty",
-                                                 seed=settings.sim_seed,
-                                                 time_scale=settings.sim_time_scale)
-
-        async def run_twin() -> None:
-            await twin_run()
-
-        background.append(("sim-rig", run_twin))
-        opener = SerialPortOpener(str(link_path), settings.baudrate)
-    else:
-        opener = SerialPortOpener(settings.rig, settings.baudrate)
-    return Services(settings=settings, rig=RigLink(opener), background=background)
+    rig_parts = _build_rig(settings)
+    rig = RigLink(rig_parts.opener)
+    store = Store.open(settings.data_dir)
+    if store.interrupted_at_open:
+        log.warning("trials %s were unfinished when the daemon last stopped: now interrupted, "
+                    "their rows intact; resume them to continue",
+                    ", ".join(str(t) for t in store.interrupted_at_open))
+    services = Services(settings=settings, rig=rig, store=store,
+                        background=list(rig_parts.background))
+    services.trials = TrialManager(store, rig, hub=services.hub,
+                                   config=RunnerConfig.from_settings(settings),
+                                   clock=rig_parts.clock, identity=rig_parts.identity)
+    services.workers.append(("trials", services.trials.run))
+    services.closers.append(store.close)
+    return services
 
 

@@ -18,6 +18,7 @@ from cdmsense.rig.errors import (
     MotionInterrupted,
     RigError,
 )
+from cdmsense.service import Services
 
 
 class MoveRequest(BaseModel):
@@ -65,6 +66,17 @@ def rig_error(exc: RigError) -> HTTPException:
     return HTTPException(status.HTTP_502_BAD_GATEWAY, str(exc))
 
 
+def _refuse_during_trial(services: Services, command: str) -> None:
+    """A manual motion would spoil the running trial's rows: refuse it (STOP is always fine)."""
+    running = services.trials.status() if services.trials is not None else None
+    if running is not None:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"{command} refused: trial {running['id']} is {running['state']}; abort it or wait "
+            "until it ends (STOP is always accepted)",
+        )
+
+
 RIG_ERRORS: dict[int | str, dict[str, str]] = {
     401: {"description": "no access token"},
     403: {"description": "wrong access token"},
@@ -87,6 +99,7 @@ def router() -> APIRouter:
         the motion is still going after `timeout_s`.
         """
         command = f"MOVE {body.actuator} {body.target}"
+        _refuse_during_trial(services, command)
         try:
             await services.rig.move(body.actuator, body.target, wait=body.wait,
                                     timeout_s=body.timeout_s)
@@ -127,6 +140,7 @@ def router() -> APIRouter:
     @api.post("/slide", response_model=CommandResult)
     async def slide(body: SlideRequest, services: ServicesDep) -> CommandResult:
         """Move the RFS rack(s) to an encoder count (firmware with the `slide` capability)."""
+        _refuse_during_trial(services, f"SLIDE {body.side} {body.target}")
         try:
             await services.rig.slide(body.side, body.target, wait=body.wait)
         except RigError as exc:
