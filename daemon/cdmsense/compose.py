@@ -17,6 +17,7 @@ from cdmsense.rig.link import RigLink
 from cdmsense.rig.port import PortOpener
 from cdmsense.rig.serial_port import SerialPortOpener
 from cdmsense.service import BackgroundFactory, Services
+from cdmsense.estimator import Estimator
 from cdmsense.store import Store
 from cdmsense.trials import RunnerConfig, TrialManager
 
@@ -72,6 +73,8 @@ def build_services(settings: Settings) -> Services:
                                    config=RunnerConfig.from_settings(settings),
                                    clock=rig_parts.clock, identity=rig_parts.identity)
     services.workers.append(("trials", services.trials.run))
+    services.estimator = Estimator([settings.models_dir, settings.data_dir / "models"],
+                                   active=settings.model)
     services.closers.append(store.close)
     return services
 
