@@ -121,7 +121,7 @@ function renderStatus(st) {
   if (model) setBadge("#badge-model", "ok", `model ${model.name || model.active || "loaded"}`);
   else setBadge("#badge-model", "warn", "no model");
   const cam = st.camera;
-  if (cam) setBadge("#badge-camera", cam.running === false ? "warn" : "ok", `camera${cam.fps ? ` ${Number(cam.fps).toFixed(0)} fps` : ""}`);
+  if (cam) setBadge("#badge-camera", (cam.connected ?? cam.running) === false ? "warn" : "ok", `camera${cam.fps ? ` ${Number(cam.fps).toFixed(0)} fps` : cam.state ? ` ${cam.state}` : ""}`);
   else setBadge("#badge-camera", "", "camera off");
   trials.onStatus(st.trial);
   camera.onStatus(st.camera ?? null);

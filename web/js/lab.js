@@ -155,14 +155,15 @@ export class CameraPanel {
   onStatus(camera) {
     if (!this.hasStream) return;
     const img = $("#camera-img");
-    const on = Boolean(camera) && camera.running !== false;
+    const on = Boolean(camera) && (camera.connected ?? camera.running ?? true) !== false;
     if (on && !img.getAttribute("src")) {
       img.src = "/api/camera/stream";
       setText("#camera-note", "");
       img.onerror = () => { img.removeAttribute("src"); setText("#camera-note", "camera stream lost; retrying"); };
     } else if (!on) {
       if (img.getAttribute("src")) img.removeAttribute("src");
-      setText("#camera-note", camera === null ? "no camera (start the daemon with --camera sim|INDEX|URL)" : "camera off");
+      setText("#camera-note", camera === null ? "no camera (start the daemon with --camera sim|INDEX|URL)"
+        : `camera ${camera.state || "off"}${camera.last_error ? `: ${camera.last_error}` : ""}`);
     }
   }
 
@@ -177,16 +178,18 @@ export class CameraPanel {
   renderCalibration(c) {
     const cal = c?.camera ?? c?.calibration ?? c;
     if (!cal || typeof cal !== "object") { $("#calib-result").innerHTML = "<dt>calibration</dt><dd>none yet</dd>"; return; }
-    const keep = ["rms_px", "reprojection_error_px", "px_per_mm", "pattern", "square_mm", "image_size", "n_images", "created_at"];
-    const rows = Object.entries(cal).filter(([k, v]) => keep.includes(k) || (typeof v !== "object" && !String(k).includes("matrix")));
+    const keep = ["source", "rms_px", "px_per_mm", "pattern", "square_mm", "image_size", "timestamp", "applied_at"];
+    const rows = Object.entries(cal).filter(([k, v]) => keep.includes(k) && v != null);
+    if (Array.isArray(cal.views)) rows.push(["views used", `${cal.views.length}${cal.rejected?.length ? ` (${cal.rejected.length} rejected)` : ""}`]);
+    for (const w of cal.warnings || []) rows.push(["warning", w]);
     $("#calib-result").innerHTML = rows.slice(0, 10).map(([k, v]) =>
       `<dt>${esc(k.replaceAll("_", " "))}</dt><dd class="mono">${esc(typeof v === "number" ? +v.toFixed(4) : Array.isArray(v) ? v.join(" × ") : v)}</dd>`).join("");
   }
 
   async calibrate() {
     const f = $("#calib-form").elements;
-    const body = { pattern: f.pattern.value, square_mm: Number(f.square_mm.value) };
-    setText('[data-err="calib"]', "calibrating …");
+    const body = { pattern: f.pattern.value, square_mm: Number(f.square_mm.value), views: Number(f.views.value) };
+    setText('[data-err="calib"]', `capturing ${body.views} views of the checkerboard … hold it in view and move it between views`);
     try {
       const result = await post("/api/calibration/camera", body);
       setText('[data-err="calib"]', "");
