@@ -7,14 +7,17 @@ import contextlib
 import logging
 import signal
 import sys
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, cast
 
 import click
 
 from cdmsense import __version__
 
 log = logging.getLogger("cdmsense")
+
+GroundTruth = Literal["world", "camera", "none"]
 
 
 def _setup_logging(level: str) -> None:
@@ -133,6 +136,115 @@ def calibrate_camera(images: Path, pattern: str, square_mm: float, as_json: bool
     from cdmsense.vision.calibrate_cli import calibrate_camera_command
 
     sys.exit(calibrate_camera_command(images, pattern, square_mm, as_json))
+
+
+@main.command("sim-dataset")
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="Folder for the archive (zip), its CSVs and manifest.json.")
+@click.option("--seed", type=int, default=0, show_default=True, help="The twin's noise seed.")
+@click.option("--sections", default="1,2,3,4,5", show_default=True,
+              help="Sections to visit, comma-separated (1..5).")
+@click.option("--repeats", type=int, default=3, show_default=True, help="Passes over sections.")
+@click.option("--direction", type=click.Choice(["positive", "negative", "both"]),
+              default="both", show_default=True)
+@click.option("--max-steps", type=int, default=1440, show_default=True, help="Peak, steps.")
+@click.option("--increment", type=int, default=10, show_default=True, help="Step size, steps.")
+@click.option("--settle-s", type=float, default=0.5, show_default=True,
+              help="Settling after each move, s of twin time.")
+@click.option("--samples-per-step", type=int, default=10, show_default=True)
+@click.option("--frames-per-step", type=int, default=5, show_default=True)
+@click.option("--time-scale", type=float, default=100.0, show_default=True,
+              help="Twin time per real second.")
+@click.option("--ground-truth", type=click.Choice(["camera", "world", "none"]),
+              default="world", show_default=True,
+              help="world: the twin's joints plus the camera pipeline's measured error "
+              "(fast); camera: every frame rendered at 1080p and put through the vision "
+              "pipeline (about 1 s per row here); none: no ground truth.")
+def sim_dataset(out: Path, seed: int, sections: str, repeats: int, direction: str,
+                max_steps: int, increment: int, settle_s: float, samples_per_step: int,
+                frames_per_step: int, time_scale: float, ground_truth: str) -> None:
+    """Run a whole campaign on the digital twin, faster than real time; write the archive.
+
+    The default is the paper's dataset: 5 sections x 3 repeats, both directions, 578 rows per
+    trial (15 trials). The same RigLink and trial runner as the daemon do the work.
+    """
+    from pydantic import ValidationError
+
+    from cdmsense.trials import CampaignSpec
+    from cdmsense.trials.simdataset import sim_dataset as run_sim_dataset
+
+    _setup_logging("warning")
+    try:
+        spec = CampaignSpec(sections=[int(x) for x in sections.split(",") if x.strip()],
+                            repeats=repeats, direction=direction,
+                            max_steps=max_steps, increment=increment, settle_s=settle_s,
+                            samples_per_step=samples_per_step, frames_per_step=frames_per_step)
+    except (ValidationError, ValueError) as exc:
+        raise click.UsageError(f"invalid campaign: {exc}") from None
+    total = len(spec.trial_specs()) * spec.total_rows
+    started = time.monotonic()
+    last_print = [0.0]
+
+    def progress(event: dict[str, Any]) -> None:
+        done = event.get("done_rows", event.get("done"))
+        if isinstance(done, int):
+            elapsed = time.monotonic() - started
+            if done == total or elapsed - last_print[0] >= 2.0:
+                last_print[0] = elapsed
+                click.echo(f"  {done}/{total} rows ({100 * done / total:5.1f} %), "
+                           f"{elapsed:6.1f} s elapsed", err=True)
+
+    click.echo(f"sim-dataset: {len(spec.trial_specs())} trials, {total} rows, seed {seed}, "
+               f"ground truth from {ground_truth}, twin x{time_scale:g}", err=True)
+    try:
+        archive = asyncio.run(run_sim_dataset(out, seed, spec, time_scale=time_scale,
+                                              ground_truth=cast(GroundTruth, ground_truth),
+                                              on_progress=progress))
+    except RuntimeError as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo("", err=True)
+    click.echo(f"wrote {archive} ({time.monotonic() - started:.1f} s)")
+
+
+@main.command()
+@click.option("--data", type=click.Path(path_type=Path, exists=True), required=True,
+              help="A campaign archive (zip) or a folder of paper-layout CSVs.")
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="Folder for the ONNX model, its sidecar, plots and report.")
+@click.option("--variant", type=click.Choice(["paper", "fast", "full"]), default="paper",
+              show_default=True, help="paper: the paper's net; fast: narrow; full: all joints.")
+@click.option("--width", type=int, help="Hidden width (paper 1024).")
+@click.option("--epochs", type=int, help="At most this many epochs (early stopping).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--batch-size", type=int)
+@click.option("--lr", type=float, help="Adam learning rate.")
+@click.option("--patience", type=int, help="Early-stopping patience, epochs.")
+@click.option("--threads", type=int, default=2, show_default=True, help="Torch CPU threads.")
+@click.option("--name", help="Model name [default: the variant].")
+@click.option("--int8", is_flag=True, help="Also quantise to int8.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def train(data: Path, out: Path, variant: str, width: int | None, epochs: int | None, seed: int,
+          batch_size: int | None, lr: float | None, patience: int | None, threads: int,
+          name: str | None, int8: bool, no_progress: bool) -> None:
+    """Train the calibration network and export it to ONNX (needs the `train` extra)."""
+    from cdmsense.training.train import train_command
+
+    sys.exit(train_command(data, out, variant=variant, width=width, epochs=epochs, seed=seed,
+                           batch_size=batch_size, lr=lr, patience=patience, threads=threads,
+                           name=name, int8=int8, progress=not no_progress))
+
+
+@main.command()
+@click.option("--model", type=click.Path(path_type=Path, exists=True, dir_okay=False),
+              required=True, help="An ONNX model with its JSON sidecar beside it.")
+@click.option("--csv", "csv_path", type=click.Path(path_type=Path, exists=True), required=True,
+              help="A campaign archive or a folder of CSVs (paper layout accepted).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def evaluate(model: Path, csv_path: Path, as_json: bool) -> None:
+    """Table I (mean and standard error per joint, mm), R² and baselines for a model."""
+    from cdmsense.training.evaluate import evaluate_command
+
+    sys.exit(evaluate_command(model, csv_path, as_json))
 
 
 if __name__ == "__main__":  # pragma: no cover
