@@ -44,6 +44,15 @@ pytest: $(VENV)/.dev-installed
 fast: $(VENV)/.dev-installed ## the tests without the slow end-to-end ones
 	$(BIN)/pytest -m "not slow"
 
+bench: $(VENV)/.dev-installed ## run the benchmarks (each prints its table)
+	$(BIN)/python bench/vision.py
+	$(BIN)/python bench/inference.py
+	$(BIN)/python bench/trials.py
+	$(BIN)/python bench/stream.py --seconds 5
+
+model: $(VENV)/.dev-installed ## rebuild the shipped models from a fresh twin campaign
+	bash scripts/make_models.sh
+
 docs-plots: $(VENV)/.dev-installed ## regenerate the figures under docs/img
 	$(BIN)/python scripts/plot_simulator.py
 

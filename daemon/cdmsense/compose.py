@@ -18,6 +18,7 @@ from cdmsense.rig.port import PortOpener
 from cdmsense.rig.serial_port import SerialPortOpener
 from cdmsense.service import BackgroundFactory, Services
 from cdmsense.estimator import Estimator
+from cdmsense.shape import ShapeStream
 from cdmsense.store import Store
 from cdmsense.trials import RunnerConfig, TrialManager
 
@@ -75,6 +76,10 @@ def build_services(settings: Settings) -> Services:
     services.workers.append(("trials", services.trials.run))
     services.estimator = Estimator([settings.models_dir, settings.data_dir / "models"],
                                    active=settings.model)
+    services.shape = ShapeStream(rig, mm_per_count=settings.mm_per_count,
+                                 section_depths_mm=settings.section_depths_mm,
+                                 estimator=services.estimator, camera=services.camera)
+    services.workers.append(("shape", services.shape.run))
     services.closers.append(store.close)
     return services
 

@@ -40,10 +40,12 @@ class Services:
     hub: Hub = field(default_factory=Hub)
     background: list[tuple[str, BackgroundFactory]] = field(default_factory=list)
     workers: list[tuple[str, BackgroundFactory]] = field(default_factory=list)
+    closers: list[Callable[[], None]] = field(default_factory=list)
     store: Any = None
     trials: Any = None
     camera: Any = None
     estimator: Any = None
+    shape: Any = None
     started: asyncio.Event = field(default_factory=asyncio.Event)
     version: str = __version__
 
@@ -73,6 +75,8 @@ class Services:
             self.started.clear()
             await _cancel_and_wait(workers, "daemon stopping: workers first")
             await _cancel_and_wait(devices, "daemon stopping: devices last")
+            for close in self.closers:
+                close()
 
     async def _configure_rig_on_connect(self) -> None:
         """Forward link events to the hub; set the sample rate each time the rig (re)connects."""
@@ -92,7 +96,9 @@ class Services:
             "camera": None if self.camera is None else self.camera.status(),
             "model": None if self.estimator is None else self.estimator.status(),
             "trial": None if self.trials is None else self.trials.status(),
-            "clients": {"events": self.hub.subscriber_count},
+            "shape": None if self.shape is None else self.shape.status(),
+            "clients": {"events": self.hub.subscriber_count,
+                        "shape": 0 if self.shape is None else self.shape.client_count},
         }
 
 

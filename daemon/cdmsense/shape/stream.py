@@ -34,6 +34,8 @@ from cdmsense.shape.ports import JointEstimator, MarkerTruth, SampleSource, Trut
 
 log = logging.getLogger(__name__)
 
+SECTION_TOLERANCE_MM = 3.0  # how far from a section's depth the sensors may be for an estimate
+
 TRUTH_STALE_S = 1.0
 _EWMA = 0.1
 
@@ -145,9 +147,12 @@ class ShapeStream:
     async def _handle(self, sample: Sample, received: float) -> None:
         el_mm = sample.el * self.mm_per_count
         er_mm = sample.er * self.mm_per_count
-        section = section_at((el_mm + er_mm) / 2.0, self.section_depths_mm)
+        depth_mm = (el_mm + er_mm) / 2.0  # bending moves E_L and E_R oppositely: the mean is depth
+        section = section_at(depth_mm, self.section_depths_mm)
+        # The network only knows the sensors at a section; between sections it has no answer.
+        at_section = abs(depth_mm - self.section_depths_mm[section - 1]) <= SECTION_TOLERANCE_MM
         infer_us = 0.0
-        if self.estimator is not None:
+        if self.estimator is not None and at_section:
             infer_us = await self._infer(sample, el_mm, er_mm, section)
         self.publish(self.build(sample, el_mm, er_mm, section, infer_us, received))
 
