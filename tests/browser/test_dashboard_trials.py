@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 from playwright.async_api import Browser, Page
 
@@ -58,8 +61,8 @@ async def test_short_trial_reaches_100_percent_and_its_rows_appear(
     assert text.splitlines()[0].startswith("E_L,E_R,R_L,R_R,x1,y1")
 
 
-async def test_pause_resume_abort_and_the_screenshot(browser: Browser,
-                                                     daemon: DaemonProcess) -> None:
+async def test_pause_resume_abort_and_the_screenshot(browser: Browser, daemon: DaemonProcess,
+                                                     tmp_path: Path) -> None:
     page = await open_dashboard(browser, daemon, viewport={"width": 1600, "height": 1200})
     await fill_trial(page, max_steps=400, settle_s=0.05, label="paper protocol, section 3")
     trial_id = await start_trial(page)
@@ -67,8 +70,12 @@ async def test_pause_resume_abort_and_the_screenshot(browser: Browser,
     await page.wait_for_function("document.querySelectorAll('#rows-table tbody tr').length >= 12",
                                  timeout=60000)
     await page.wait_for_selector("#toast.hidden", state="attached", timeout=10000)
-    DOCS_IMG.mkdir(parents=True, exist_ok=True)
-    await page.screenshot(path=str(DOCS_IMG / "dashboard.png"), full_page=True)
+    # The README's screenshot is refreshed only on request (CDMSENSE_UPDATE_DOCS=1), so a
+    # plain test run leaves the work tree clean; otherwise it goes to a temporary folder.
+    shots = DOCS_IMG if os.environ.get("CDMSENSE_UPDATE_DOCS") == "1" else tmp_path
+    shots.mkdir(parents=True, exist_ok=True)
+    await page.screenshot(path=str(shots / "dashboard.png"), full_page=True)
+    assert (shots / "dashboard.png").stat().st_size > 50_000
     await page.click("#trial-pause")
     await page.wait_for_selector("#trial-state.paused", timeout=30000)
     rows_paused = await page.locator("#rows-table tbody tr").count()

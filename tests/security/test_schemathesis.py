@@ -2,6 +2,10 @@
 
 No 5xx for any generated input, and every response as documented (status code, content type,
 schema). Bounded in examples per operation and in time; the daemon runs on the twin.
+
+Schemathesis' "positive data accepted" check is left out: some rules span fields (max_steps a
+multiple of increment) and JSON Schema cannot say so; such a request gets a 422 that names the
+field, which the explicit bad-input tests check.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from collections.abc import Iterator
 
 import pytest
 import schemathesis
+from schemathesis import checks
 from hypothesis import HealthCheck, Phase, given, settings
 
 from support.daemon import DaemonProcess, running_daemon, wait_until
@@ -46,7 +51,8 @@ def test_api_never_fails_and_answers_as_documented(api_schema: schemathesis.Base
         @settings(max_examples=EXAMPLES_PER_OPERATION, deadline=None, database=None,
                   suppress_health_check=list(HealthCheck), phases=[Phase.generate])
         def fuzz(case: schemathesis.Case) -> None:
-            case.call_and_validate(headers=daemon.auth, timeout=30)
+            case.call_and_validate(headers=daemon.auth, timeout=30,
+                                   excluded_checks=[checks.positive_data_acceptance])
 
         try:
             fuzz()
