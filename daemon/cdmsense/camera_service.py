@@ -54,6 +54,7 @@ log = logging.getLogger("cdmsense.camera")
 FloatArray = NDArray[np.float64]
 CALIBRATION_KIND = "camera"
 UNCALIBRATED = "uncalibrated"
+LOST_CHECK_S = 0.25  # while capturing, how often to look whether the camera was lost
 
 # Only for drawing annotations while uncalibrated: the joints it would give are never published.
 _PLACEHOLDER_MODEL = CameraModel(
@@ -366,7 +367,9 @@ class CameraService:
                     after = self._raw.seq + 1
                     while (newest := self._raw.peek()) is None or newest[0] <= after:
                         arrived.clear()
-                        await arrived.wait()
+                        with contextlib.suppress(TimeoutError):
+                            await asyncio.wait_for(arrived.wait(), LOST_CHECK_S)
+                        self._fail_if_lost(len(images), n_views)
                     images.append((f"view{view + 1:02d}", newest[1]))
                     if self._capture is not None:
                         self._capture = replace(self._capture, captured=view + 1)
@@ -382,6 +385,14 @@ class CameraService:
             if target is not None:
                 target.hide_calibration_target()
         return images
+
+    def _fail_if_lost(self, got: int, n_views: int) -> None:
+        counters = self.task.counters()
+        if counters.state in ("lost", "ended", "stopped"):
+            raise CameraUnavailable(
+                f"camera {self.source.description} is {counters.state} ({counters.last_error});"
+                f" the capture stopped after {got} of {n_views} views"
+            )
 
     def calibration_info(self) -> dict[str, Any] | None:
         """The calibration in force for ``GET /api/calibration``, or ``None`` when uncalibrated."""

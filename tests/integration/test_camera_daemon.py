@@ -51,9 +51,9 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 OPENCV_PHOTOS = Path(__file__).resolve().parents[1] / "data" / "checkerboard-opencv"
 FAST_BACKOFF = Backoff(initial_s=0.02, factor=2.0, max_s=0.1)
 BOARD = {"pattern": "9x6", "square_mm": 12.0}
-# Slower than the trials tests' 100x: the twin's 2 s watchdog must survive the loop's pauses
-# while 1080p frames are rendered and analysed beside it on two cores.
-SCALE = 10.0
+# Far slower than the trials tests' 100x: the twin's 2 s watchdog must survive the loop's
+# pauses while 1080p frames are rendered and analysed beside it on two busy cores.
+SCALE = 2.0
 
 
 class TwinScene:
@@ -206,15 +206,15 @@ async def test_snapshot_status_and_metrics_on_the_twin(twin: Daemon) -> None:
 async def test_the_camera_sees_the_twin_bend(twin: Daemon) -> None:
     await twin.services.rig.wait_connected(5)
     moved = await twin.client.post("/api/rig/move", headers=AUTH,
-                                   json={"actuator": "A", "target": 1440, "wait": True})
+                                   json={"actuator": "A", "target": 1000, "wait": True})
     assert moved.status_code == 200, moved.text
-    # Settle, as a trial step does: a frame is stamped when its render ends, and the one being
-    # drawn when DONE came shows the CDM still moving.
-    await asyncio.sleep(0.5)
+    # A frame is stamped when its render ends: the one being drawn when DONE came may show the
+    # CDM still moving (a trial step settles first). Every frame after that one shows it at rest.
+    await twin.camera.collect(1, timeout_s=20)
     seen = await twin.camera.collect(3, timeout_s=20)
     assert seen.count == 3 and seen.joints_mm is not None
     truth = twin.world.joint_positions_mm()
-    assert truth[4, 1] > 40  # bent well over to +y
+    assert truth[4, 1] > 25  # bent well over to +y
     assert np.abs(seen.joints_mm - truth).max() < 0.05  # mm: the nominal lens is exact
 
 
@@ -318,6 +318,9 @@ async def test_a_capture_that_cannot_succeed_says_why(twin: Daemon) -> None:
     too_big = await twin.client.post("/api/calibration/camera", headers=AUTH, json={
         "views": 3, "pattern": "9x6", "square_mm": 40, "interval_s": 0})
     assert too_big.status_code == 422 and "does not fit" in too_big.json()["detail"]
+    too_small = await twin.client.post("/api/calibration/camera", headers=AUTH, json={
+        "views": 3, "pattern": "9x6", "square_mm": 0.5, "interval_s": 0})
+    assert too_small.status_code == 422 and "px" in too_small.json()["detail"]
     assert (await twin.status())["calibrating"] is None
 
 

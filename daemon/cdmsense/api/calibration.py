@@ -35,6 +35,8 @@ Image = NDArray[np.uint8]
 
 MAX_VIEWS = 60
 MAX_PATTERN_SIDE = 40
+MIN_SQUARE_MM = 0.1
+MAX_SQUARE_MM = 500.0
 MAX_IMAGE_BYTES = 12 * 1024 * 1024
 MAX_IMAGE_PIXELS = 25_000_000
 IMAGE_TYPES = frozenset(
@@ -60,11 +62,13 @@ class CaptureRequest(BaseModel):
 
     views: JsonInt = Field(10, ge=MIN_VIEWS, le=MAX_VIEWS, description="frames to capture")
     pattern: str = Field("9x6", max_length=16, description="inner corners, COLSxROWS")
-    square_mm: JsonFloat = Field(gt=0, le=500, description="side of one square, mm")
-    interval_s: JsonFloat = Field(
-        1.0, ge=0, le=30, description="time between views, for the operator to move the board"
+    square_mm: JsonFloat = Field(
+        ge=MIN_SQUARE_MM, le=MAX_SQUARE_MM, description="side of one square, mm"
     )
-    timeout_s: JsonFloat = Field(60.0, gt=0, le=900, description="give up after this long, s")
+    interval_s: JsonFloat = Field(
+        1.0, ge=0, le=10, description="time between views, for the operator to move the board"
+    )
+    timeout_s: JsonFloat = Field(60.0, gt=0, le=300, description="give up after this long, s")
     apply: bool = Field(True, description="store the result and use it from the next frame")
 
     _pattern = field_validator("pattern")(_checked_pattern)
@@ -85,7 +89,7 @@ class UploadFields(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     pattern: str = Field("9x6", max_length=16)
-    square_mm: float = Field(gt=0, le=500)
+    square_mm: float = Field(ge=MIN_SQUARE_MM, le=MAX_SQUARE_MM)
     apply: bool = True
 
     _pattern = field_validator("pattern")(_checked_pattern)
@@ -190,7 +194,7 @@ UPLOAD_SCHEMA: dict[str, Any] = {
             "description": "PNG, JPEG or BMP photos of the board, all the same size",
         },
         "pattern": {"type": "string", "default": "9x6", "description": "inner corners"},
-        "square_mm": {"type": "number", "exclusiveMinimum": 0, "maximum": 500},
+        "square_mm": {"type": "number", "minimum": MIN_SQUARE_MM, "maximum": MAX_SQUARE_MM},
         "apply": {"type": "boolean", "default": True},
     },
 }

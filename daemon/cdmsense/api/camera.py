@@ -12,6 +12,7 @@ from cdmsense.api.deps import ServicesDep
 from cdmsense.service import Services
 
 BOUNDARY = "cdmsense-frame"
+MIN_STREAM_FPS = 0.1
 MAX_STREAM_FPS = 30.0
 
 NO_CAMERA: dict[str, Any] = {
@@ -85,7 +86,8 @@ def router() -> APIRouter:
     async def stream(
         services: ServicesDep,
         fps: Annotated[
-            float, Query(gt=0, le=MAX_STREAM_FPS, description="most frames per second")
+            float,
+            Query(ge=MIN_STREAM_FPS, le=MAX_STREAM_FPS, description="most frames per second"),
         ] = 10.0,
         frames: Annotated[
             int | None,

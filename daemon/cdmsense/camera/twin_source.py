@@ -14,6 +14,7 @@ from cdmsense.camera.source import FrameSourceError, Image
 from cdmsense.sim.camera_render import CameraRenderer, CameraScene
 
 FloatArray = NDArray[np.float64]
+MIN_SQUARE_PX = 16  # at the CDM plane: tilted views farther away show them at half that or less
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,8 +106,12 @@ class TwinCameraSource:
 
         Raises :class:`ValueError` when the board cannot be fully in view at that pose.
         """
-        if square_mm <= 0:
-            raise ValueError(f"square size must be positive, got {square_mm}")
+        square_px = square_mm * self.renderer.px_per_mm  # at the CDM plane, the nearest view
+        if square_px < MIN_SQUARE_PX:
+            raise ValueError(
+                f"squares of {square_mm:g} mm are {square_px:.1f} px in the {self.description}'s"
+                f" view; at least {MIN_SQUARE_PX} px are needed to find the corners"
+            )
         if view == 0:
             rvec, tvec = self._flat_pose(pattern, square_mm)
         else:
