@@ -20,6 +20,7 @@ import onnxruntime as ort
 from cdmsense.estimator.sidecar import ModelError, Sidecar, load_sidecar
 
 FloatArray = npt.NDArray[np.float64]
+WARMUP_CALLS = 32
 
 
 def session_options(threads: int) -> Any:
@@ -62,6 +63,8 @@ class OnnxModel:
         if probe.shape != (1, self.sidecar.output_width) or not np.all(np.isfinite(probe)):
             raise ModelError(f"{self.path.name}: a trial inference gave {probe.shape} "
                              f"{probe.ravel()[:4]}, not {self.sidecar.output_width} finite values")
+        for _ in range(WARMUP_CALLS):  # the first calls of a fresh session are ~10x slower
+            self.predict_one(512.0, 512.0, 50.0, 50.0)
 
     @property
     def name(self) -> str:
