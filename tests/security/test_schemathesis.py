@@ -14,8 +14,8 @@ from collections.abc import Iterator
 
 import pytest
 import schemathesis
-from schemathesis import checks
 from hypothesis import HealthCheck, Phase, given, settings
+from schemathesis import checks
 
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
