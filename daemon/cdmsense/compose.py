@@ -13,11 +13,11 @@ from typing import Any
 
 from cdmsense.clock import Clock, MonotonicClock
 from cdmsense.config import Settings
+from cdmsense.estimator import Estimator
 from cdmsense.rig.link import RigLink
 from cdmsense.rig.port import PortOpener
 from cdmsense.rig.serial_port import SerialPortOpener
 from cdmsense.service import BackgroundFactory, Services
-from cdmsense.estimator import Estimator
 from cdmsense.shape import ShapeStream
 from cdmsense.store import Store
 from cdmsense.trials import RunnerConfig, TrialManager
