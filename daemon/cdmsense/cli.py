@@ -56,7 +56,8 @@ def main() -> None:
 @click.option("--port", type=int, help="TCP port, 0 for any free one [default: 8000].")
 @click.option("--rig", help="'sim' (digital twin behind a pty), a serial device path or a "
               "pyserial URL [default: sim].")
-@click.option("--camera", help="'sim', 'none', a device index or a URL [default: none].")
+@click.option("--camera", help="'sim' (the twin's camera), 'none', a device index, a URL, a "
+              "video file, a folder of images or 'realsense' [default: none].")
 @click.option("--model", type=click.Path(path_type=Path), help="ONNX model to load at start.")
 @click.option("--data-dir", type=click.Path(path_type=Path),
               help="Database, token and exports [default: ~/.local/share/cdmsense].")
@@ -71,12 +72,13 @@ def serve(**options: Any) -> None:
 
     settings = _settings(**options)
     _setup_logging(settings.log_level)
+    from cdmsense.camera_service import CameraConfigError
     from cdmsense.compose import build_services
 
     try:
         load_or_create_token(settings)  # refuse a public bind without a token before any I/O
         app = create_app(settings, build_services(settings))
-    except TokenError as exc:
+    except (TokenError, CameraConfigError) as exc:
         raise click.ClickException(str(exc)) from None
     token: str = app.state.token
 

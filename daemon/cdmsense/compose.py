@@ -6,11 +6,13 @@ above or below it asks.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import logging
 from collections.abc import Callable
 from typing import Any
 
+from cdmsense.camera_service import CameraConfigError
 from cdmsense.clock import Clock, MonotonicClock
 from cdmsense.config import Settings
 from cdmsense.estimator import Estimator
@@ -58,6 +60,46 @@ def _build_rig(settings: Settings) -> _Rig:
                 identity=identity, world=twin.driver.firmware.world, clock=clock)
 
 
+class _TwinScene:
+    """What the twin's camera sees: a snapshot of the world taken on the event loop.
+
+    The capture thread only ever reads the reference, so it never sees the world half-updated.
+    """
+
+    PERIOD_S = 1 / 60
+
+    def __init__(self, world: Any) -> None:
+        from cdmsense.sim.camera_render import scene_from_shape
+
+        self._world = world
+        self._snapshot = scene_from_shape
+        self.scene = scene_from_shape(world)
+
+    def __call__(self) -> Any:
+        return self.scene
+
+    async def run(self) -> None:
+        while True:
+            self.scene = self._snapshot(self._world)
+            await asyncio.sleep(self.PERIOD_S)
+
+
+def _build_camera(settings: Settings, store: Store, rig_parts: _Rig, services: Services) -> Any:
+    from cdmsense.camera_service import build_camera_service
+
+    scene: _TwinScene | None = None
+    if rig_parts.world is not None:
+        scene = _TwinScene(rig_parts.world)
+    elif settings.camera.strip().lower() == "sim":
+        raise CameraConfigError("--camera sim draws the digital twin, so it needs --rig sim")
+    camera = build_camera_service(settings, store, scene)
+    if camera is not None:
+        if scene is not None:
+            services.background.append(("twin-scene", scene.run))
+        services.background.append(("camera", camera.run))
+    return camera
+
+
 def build_services(settings: Settings) -> Services:
     """Choose the hardware from the settings and wire the daemon's parts together."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -70,7 +112,8 @@ def build_services(settings: Settings) -> Services:
                     ", ".join(str(t) for t in store.interrupted_at_open))
     services = Services(settings=settings, rig=rig, store=store,
                         background=list(rig_parts.background))
-    services.trials = TrialManager(store, rig, hub=services.hub,
+    services.camera = _build_camera(settings, store, rig_parts, services)
+    services.trials = TrialManager(store, rig, hub=services.hub, camera=services.camera,
                                    config=RunnerConfig.from_settings(settings),
                                    clock=rig_parts.clock, identity=rig_parts.identity)
     services.workers.append(("trials", services.trials.run))
