@@ -7,13 +7,23 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Annotated
 
-from fastapi import APIRouter, FastAPI, Query
+from fastapi import FastAPI, Query
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from cdmsense import __version__
-from cdmsense.api import events, rig, system
+from cdmsense.api import (
+    calibration,
+    camera,
+    campaigns,
+    events,
+    models,
+    rig,
+    shape,
+    system,
+    trials,
+)
 from cdmsense.api.auth import COOKIE_NAME, allowed_hosts, load_or_create_token, token_matches
 from cdmsense.api.guards import BodySizeLimit, RemoteTokenGuard
 from cdmsense.api.metrics import build_registry
@@ -47,11 +57,8 @@ def create_app(settings: Settings, services: Services) -> FastAPI:
     app.state.token = token
     app.state.registry = build_registry(services)
 
-    app.include_router(system.router())
-    app.include_router(rig.router())
-    app.include_router(events.router())
-    for extra in _optional_routers():
-        app.include_router(extra)
+    for module in (system, rig, events, trials, campaigns, camera, calibration, models, shape):
+        app.include_router(module.router())
 
     @app.get("/", include_in_schema=False, response_model=None)
     async def dashboard(token_q: Annotated[str | None, Query(alias="token")] = None) -> Response:
@@ -76,19 +83,3 @@ def create_app(settings: Settings, services: Services) -> FastAPI:
         app.add_middleware(RemoteTokenGuard, token=token)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts(settings))
     return app
-
-
-def _optional_routers() -> list[APIRouter]:
-    """Routers of the parts that are present in this build (trials, camera, models, shape)."""
-    import importlib
-
-    found: list[APIRouter] = []
-    for name in ("trials", "campaigns", "camera", "calibration", "models", "shape"):
-        try:
-            module = importlib.import_module(f"cdmsense.api.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"cdmsense.api.{name}":
-                raise
-            continue
-        found.append(module.router())
-    return found
