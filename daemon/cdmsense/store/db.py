@@ -9,12 +9,14 @@ makes them on the event loop. Long reads (exports, archives) open their own conn
 from __future__ import annotations
 
 import json
+import logging
 import math
 import sqlite3
+import sys
 import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -23,9 +25,15 @@ from cdmsense.store.records import JOINTS, CampaignRecord, TrialRecord, TrialRow
 from cdmsense.store.schema import migrate
 
 DB_FILENAME = "cdmsense.sqlite3"
+# A ballast file beside the database, given up when a write finds the disk full, so that the
+# end of the trial that hit it (a few small UPDATEs) can still be recorded.
+RESERVE_FILENAME = "cdmsense.reserve"
+RESERVE_BYTES = 512 * 1024
 
 # States the store must know about to keep its promise at start-up; the state machine itself
 # lives in cdmsense.trials.
+log = logging.getLogger(__name__)
+
 _LIVE_STATES = ("queued", "running", "paused")
 INTERRUPTED = "interrupted"
 
@@ -158,6 +166,26 @@ class Store:
             self._conn.close()
             raise
         self.interrupted_at_open: list[int] = []
+        self._reserve = path.with_name(RESERVE_FILENAME)
+        self._make_reserve()
+
+    def _make_reserve(self) -> None:
+        if self._reserve.exists():
+            return
+        try:
+            with self._reserve.open("wb") as f:
+                f.write(b"\0" * RESERVE_BYTES)
+        except OSError:
+            with suppress(OSError):
+                self._reserve.unlink()
+
+    def _release_reserve(self, why: BaseException) -> None:
+        try:
+            self._reserve.unlink()
+        except OSError:
+            return  # already given up (or never made): nothing more to free
+        log.error("store %s: %s; gave up the %d kB reserve so the trial's end can be recorded",
+                  self.path, why, RESERVE_BYTES // 1024)
 
     @classmethod
     def open(cls, data_dir: Path) -> Store:
@@ -181,10 +209,17 @@ class Store:
             self._conn.execute("BEGIN IMMEDIATE")
             try:
                 yield self._conn
+                self._conn.execute("COMMIT")
             except BaseException:
-                self._conn.execute("ROLLBACK")
+                # A COMMIT that fails (disk full, I/O error) leaves the transaction open: roll
+                # it back, or every later BEGIN fails and the store is wedged for good.
+                if self._conn.in_transaction:
+                    with suppress(sqlite3.Error):
+                        self._conn.execute("ROLLBACK")
+                exc = sys.exc_info()[1]
+                if isinstance(exc, sqlite3.OperationalError) and "full" in str(exc):
+                    self._release_reserve(exc)
                 raise
-            self._conn.execute("COMMIT")
 
     # --- recovery -----------------------------------------------------------------------------
 

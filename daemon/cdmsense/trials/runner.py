@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import sqlite3
 import time
 from collections import deque
 from collections.abc import Callable
@@ -236,6 +237,10 @@ class TrialRunner:
                 end, reason = "fail", str(exc)
             except RigError as exc:
                 end, reason = "fail", f"rig error: {exc}"
+            except sqlite3.Error as exc:
+                log.error("trial %d: the store could not write: %s", trial.id, exc)
+                end, reason = "fail", (f"the store could not commit a row ({exc}); data "
+                                       f"directory {self.store.path.parent}")
             except Exception as exc:
                 log.exception("trial %d: unexpected error", trial.id)
                 end, reason = "fail", f"internal error: {exc!r}"
