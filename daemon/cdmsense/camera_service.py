@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 
-from cdmsense.camera.averaging import JointsAverage
+from cdmsense.camera.averaging import JointsAverage, average_joints
 from cdmsense.camera.grabber import Backoff
 from cdmsense.camera.latest import LatestValue
 from cdmsense.camera.source import FrameSource, Image
@@ -201,6 +201,41 @@ class _TappedSource:
         self.inner.close()
 
 
+class _RawFrames:
+    """Waiting on the loop for the raw frames the capture thread puts into the tap."""
+
+    def __init__(self, raw: LatestValue[Image]) -> None:
+        self._raw = raw
+        self._arrived = asyncio.Event()
+        self._unsubscribe: Callable[[], None] | None = None
+
+    def __enter__(self) -> _RawFrames:
+        loop = asyncio.get_running_loop()
+
+        def wake() -> None:
+            with contextlib.suppress(RuntimeError):  # the loop is closing
+                loop.call_soon_threadsafe(self._arrived.set)
+
+        self._unsubscribe = self._raw.subscribe(wake)
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        if self._unsubscribe is not None:
+            self._unsubscribe()
+
+    async def after(self, seq: int, idle: Callable[[], None] | None = None) -> Image:
+        """The first raw frame newer than ``seq``; ``idle`` is called while none comes."""
+        while True:
+            self._arrived.clear()  # before looking: a frame put after the look sets it again
+            newest = self._raw.peek()
+            if newest is not None and newest[0] > seq:
+                return newest[1]
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._arrived.wait(), LOST_CHECK_S)
+            if idle is not None:
+                idle()
+
+
 @dataclass(frozen=True, slots=True)
 class CaptureProgress:
     views: int
@@ -251,8 +286,25 @@ class CameraService:
         return await self.task.next_observation(after_seq)
 
     async def collect(self, n_frames: int, timeout_s: float) -> JointsAverage:
-        """Ground truth for the trial runner: joints averaged over the next good frames."""
-        return await self.task.collect(n_frames, timeout_s)
+        """Ground truth for the trial runner: joints averaged over the next ``n_frames`` good
+        frames whose capture began after this call.
+
+        A frame is stamped when the source hands it over, so the one being read when this is
+        called may have been exposed (on the twin: drawn) before, and the capture thread may
+        stamp it only after the task has taken its start time: averaging starts once the frame
+        after that one has been read, which began after this call.
+        """
+        if n_frames < 1:
+            raise ValueError(f"n_frames must be at least 1, got {n_frames}")
+        started_s = time.monotonic()
+        with _RawFrames(self._raw) as raw:
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await raw.after(self._raw.seq + 1)
+            except TimeoutError:
+                return average_joints([], requested=n_frames)
+        left_s = max(0.0, timeout_s - (time.monotonic() - started_s))
+        return await self.task.collect(n_frames, left_s)
 
     # ------------------------------------------------------------------ images
 
@@ -345,34 +397,26 @@ class CameraService:
     ) -> list[tuple[str, Image]]:
         target = self.source if isinstance(self.source, ShowsCalibrationTarget) else None
         images: list[tuple[str, Image]] = []
-        loop = asyncio.get_running_loop()
-        arrived = asyncio.Event()
-
-        def wake() -> None:
-            with contextlib.suppress(RuntimeError):  # the loop is closing
-                loop.call_soon_threadsafe(arrived.set)
-
-        unsubscribe = self._raw.subscribe(wake)
         try:
-            async with asyncio.timeout(timeout_s):
-                for view in range(n_views):
-                    if view > 0 and interval_s > 0:
-                        await asyncio.sleep(interval_s)
-                    if target is not None:
-                        try:
-                            target.show_calibration_target(pattern, square_mm, view)
-                        except ValueError as exc:
-                            raise CalibrationError(str(exc)) from None
-                    # The frame being read while the board moved may show the old pose: skip it.
-                    after = self._raw.seq + 1
-                    while (newest := self._raw.peek()) is None or newest[0] <= after:
-                        arrived.clear()
-                        with contextlib.suppress(TimeoutError):
-                            await asyncio.wait_for(arrived.wait(), LOST_CHECK_S)
-                        self._fail_if_lost(len(images), n_views)
-                    images.append((f"view{view + 1:02d}", newest[1]))
-                    if self._capture is not None:
-                        self._capture = replace(self._capture, captured=view + 1)
+            with _RawFrames(self._raw) as raw:
+                async with asyncio.timeout(timeout_s):
+                    for view in range(n_views):
+                        if view > 0 and interval_s > 0:
+                            await asyncio.sleep(interval_s)
+                        if target is not None:
+                            try:
+                                target.show_calibration_target(pattern, square_mm, view)
+                            except ValueError as exc:
+                                raise CalibrationError(str(exc)) from None
+                        # The frame being read while the board moved may show the old pose.
+                        image = await raw.after(
+                            self._raw.seq + 1, lambda: self._fail_if_lost(len(images), n_views)
+                        )
+                        images.append((f"view{view + 1:02d}", image))
+                        if self._capture is not None:
+                            self._capture = replace(self._capture, captured=view + 1)
+        except CameraUnavailable:
+            raise
         except TimeoutError:
             counters = self.task.counters()
             why = f"; last error: {counters.last_error}" if counters.last_error else ""
@@ -381,7 +425,6 @@ class CameraService:
                 f" views in {timeout_s:g} s (state {counters.state}{why})"
             ) from None
         finally:
-            unsubscribe()
             if target is not None:
                 target.hide_calibration_target()
         return images

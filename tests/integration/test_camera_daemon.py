@@ -208,9 +208,7 @@ async def test_the_camera_sees_the_twin_bend(twin: Daemon) -> None:
     moved = await twin.client.post("/api/rig/move", headers=AUTH,
                                    json={"actuator": "A", "target": 1000, "wait": True})
     assert moved.status_code == 200, moved.text
-    # A frame is stamped when its render ends: the one being drawn when DONE came may show the
-    # CDM still moving (a trial step settles first). Every frame after that one shows it at rest.
-    await twin.camera.collect(1, timeout_s=20)
+    # no settling: the frame being drawn when DONE came (the CDM still moving) is not averaged
     seen = await twin.camera.collect(3, timeout_s=20)
     assert seen.count == 3 and seen.joints_mm is not None
     truth = twin.world.joint_positions_mm()
