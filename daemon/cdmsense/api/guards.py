@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -45,9 +46,19 @@ class BodySizeLimit:
                     raise _TooBig
             return message
 
-        try:
-            await self.app(scope, counted, send)
-        except _TooBig:
+        started = False
+
+        async def guarded(message: Message) -> None:
+            # FastAPI turns the error a cut-off body raises into its own 400; answer 413 instead.
+            nonlocal started
+            if too_big:
+                return
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        with contextlib.suppress(_TooBig):
+            await self.app(scope, counted, guarded)
+        if too_big and not started:
             await _reject(send, 413, f"request body over the limit of {self.max_bytes} bytes")
 
 
