@@ -132,6 +132,7 @@ async def soak(daemon: DaemonProcess, args: argparse.Namespace) -> list[Point]:
         end = t0 + args.minutes * 60.0
         last_frames = 0
         stalled_clients: set[int] = set()
+        last_per_client: list[int] | None = None
         try:
             while (now := time.monotonic()) < end:
                 await asyncio.sleep(min(args.interval_s, max(0.0, end - now)))
@@ -145,10 +146,10 @@ async def soak(daemon: DaemonProcess, args: argparse.Namespace) -> list[Point]:
                                     (frames - last_frames) / args.interval_s, outcome["done"],
                                     outcome["rows"]))
                 per_client = list(clients.frames)
-                if points and len(points) > 1:
+                if last_per_client is not None:
                     stalled_clients |= {i for i, (a, b) in enumerate(
-                        zip(args._last_per_client, per_client, strict=True)) if a == b}
-                args._last_per_client = per_client
+                        zip(last_per_client, per_client, strict=True)) if a == b}
+                last_per_client = per_client
                 last_frames = frames
                 print(f"  {points[-1].t_min:6.2f} min  RSS {rss:7.1f} MB  fds {fds:4d}  "
                       f"threads {threads:3d}  p99 {p99:7.2f} ms  "
