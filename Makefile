@@ -50,6 +50,9 @@ bench: $(VENV)/.dev-installed ## run the benchmarks (each prints its table)
 	$(BIN)/python bench/trials.py
 	$(BIN)/python bench/stream.py --seconds 5
 
+soak: $(VENV)/.dev-installed ## 10-minute soak: daemon at 200 Hz, 10 WS clients, campaigns back to back
+	$(BIN)/python bench/soak.py --minutes 10
+
 model: $(VENV)/.dev-installed ## rebuild the shipped models from a fresh twin campaign
 	bash scripts/make_models.sh
 

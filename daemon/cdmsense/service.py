@@ -97,6 +97,7 @@ class Services:
             "model": None if self.estimator is None else self.estimator.status(),
             "trial": None if self.trials is None else self.trials.status(),
             "shape": None if self.shape is None else self.shape.status(),
+            "tasks": len(asyncio.all_tasks()),
             "clients": {"events": self.hub.subscriber_count,
                         "shape": 0 if self.shape is None else self.shape.client_count},
         }
