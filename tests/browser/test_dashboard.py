@@ -8,6 +8,7 @@ import time
 import pytest
 from playwright.async_api import Browser, Page
 
+from cdmsense.config import Settings
 from support.daemon import DaemonProcess, wait_until
 
 from .conftest import Console, open_dashboard, rest, status
@@ -82,9 +83,14 @@ async def test_jog_moves_the_rig_and_the_canvases_change(browser: Browser,
 
 async def test_shape_canvas_follows_the_joints(browser: Browser, daemon: DaemonProcess) -> None:
     page = await open_dashboard(browser, daemon)
-    frame = await page.evaluate("window.cdmsense.shapeView.frame")
-    if not frame["joints"]:
-        pytest.skip("no model and no camera in this daemon: the stream carries no joints")
+    # The model answers only with the sensors at a section: slide both racks to section 3.
+    section_3_counts = round(Settings().section_depths_mm[2] / Settings().mm_per_count)
+    slid = rest(daemon, "POST", "/api/rig/slide",
+                json={"side": "B", "target": section_3_counts, "wait": True})
+    assert slid.status_code == 200, slid.text
+    await page.wait_for_function(
+        "window.cdmsense.shapeView.frame && window.cdmsense.shapeView.frame.joints.length > 0",
+        timeout=20000)
     before = await canvas_png(page, "#shape-canvas")
     rest(daemon, "POST", "/api/rig/move", json={"actuator": "A", "target": 1200, "wait": True,
                                                 "timeout_s": 60})
