@@ -162,9 +162,14 @@ def calibrate_camera(images: Path, pattern: str, square_mm: float, as_json: bool
               help="world: the twin's joints plus the camera pipeline's measured error "
               "(fast); camera: every frame rendered at 1080p and put through the vision "
               "pipeline (about 1 s per row here); none: no ground truth.")
+@click.option("--noise", type=click.Choice(["clean", "paper"]), default="clean",
+              show_default=True,
+              help="clean: the default twin; paper: TwinParams.paper_conditions (RFS offset "
+              "and drift, friction scatter and placement error per trial, camera noise 0.08 mm).")
 def sim_dataset(out: Path, seed: int, sections: str, repeats: int, direction: str,
                 max_steps: int, increment: int, settle_s: float, samples_per_step: int,
-                frames_per_step: int, time_scale: float, ground_truth: str) -> None:
+                frames_per_step: int, time_scale: float, ground_truth: str,
+                noise: str) -> None:
     """Run a whole campaign on the digital twin, faster than real time; write the archive.
 
     The default is the paper's dataset: 5 sections x 3 repeats, both directions, 578 rows per
@@ -172,6 +177,7 @@ def sim_dataset(out: Path, seed: int, sections: str, repeats: int, direction: st
     """
     from pydantic import ValidationError
 
+    from cdmsense.sim.params import TwinParams
     from cdmsense.trials import CampaignSpec
     from cdmsense.trials.simdataset import sim_dataset as run_sim_dataset
 
@@ -196,12 +202,16 @@ def sim_dataset(out: Path, seed: int, sections: str, repeats: int, direction: st
                 click.echo(f"  {done}/{total} rows ({100 * done / total:5.1f} %), "
                            f"{elapsed:6.1f} s elapsed", err=True)
 
+    # None: sim_dataset's own defaults (with the watchdog stretched to the time scale).
+    params = (TwinParams.paper_conditions(seed, watchdog_s=max(2.0, 0.2 * time_scale))
+              if noise == "paper" else None)
     click.echo(f"sim-dataset: {len(spec.trial_specs())} trials, {total} rows, seed {seed}, "
-               f"ground truth from {ground_truth}, twin x{time_scale:g}", err=True)
+               f"ground truth from {ground_truth}, twin x{time_scale:g}, noise {noise}",
+               err=True)
     try:
         archive = asyncio.run(run_sim_dataset(out, seed, spec, time_scale=time_scale,
                                               ground_truth=cast(GroundTruth, ground_truth),
-                                              on_progress=progress))
+                                              params=params, on_progress=progress))
     except RuntimeError as exc:
         raise click.ClickException(str(exc)) from None
     click.echo("", err=True)

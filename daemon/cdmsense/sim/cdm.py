@@ -50,7 +50,8 @@ class CdmKinematics:
     def __init__(self, params: TwinParams) -> None:
         self._p = params
         self._weights = np.asarray(params.notch_weights, dtype=np.float64)
-        self._play = np.asarray(params.notch_play, dtype=np.float64)
+        self._base_play = np.asarray(params.notch_play, dtype=np.float64)
+        self._play = self._base_play.copy()
         self._v = np.zeros(params.n_notches, dtype=np.float64)
         self._range_rad = math.radians(params.tip_range_deg)
         self._notch_rad = np.zeros(params.n_notches, dtype=np.float64)
@@ -65,6 +66,14 @@ class CdmKinematics:
         x = np.clip(self._v / (1.0 - self._play), -1.0, 1.0)
         self._notch_rad = self._weights * self._range_rad * shape_function(x, self._p.stiffening)
         self._index_cumulatives()
+
+    def set_play_scale(self, scale: float) -> None:
+        """Scale every notch's friction play (trial-to-trial friction scatter; 1 = nominal).
+
+        Kept below 0.5 of the drive. Meant for the straight pose between trials, where every
+        notch's effective drive is 0 whatever its play.
+        """
+        self._play = np.minimum(self._base_play * max(0.0, scale), 0.49)
 
     def _index_cumulatives(self) -> None:
         # Cumulative bends (signed, positive part, negative part) at the notch boundaries, as

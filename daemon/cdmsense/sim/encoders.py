@@ -29,6 +29,9 @@ class RackEncoder:
         self._p = params
         self.tip_depth_mm = start_depth_mm
         self._zero_mm = 0.0
+        # How far the sensor tip sits beyond where the rack's encoder puts it (the strip's seat
+        # in the rack); 0 unless the world draws placement errors.
+        self.seat_offset_mm = 0.0
         self.target_counts: int | None = None
         self.limit_hit = False
 
@@ -38,7 +41,8 @@ class RackEncoder:
 
     def position_mm(self, delta_e: DeltaE) -> float:
         """Continuous rack position relative to the last zeroing (before quantisation)."""
-        return self.tip_depth_mm + delta_e(self.tip_depth_mm) - self._zero_mm
+        return (self.tip_depth_mm - self.seat_offset_mm + delta_e(self.tip_depth_mm)
+                - self._zero_mm)
 
     def counts(self, delta_e: DeltaE) -> int:
         """The encoder reading."""

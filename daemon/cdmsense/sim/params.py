@@ -8,6 +8,7 @@ paper gives a number, and plausible values for the things it only describes qual
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -72,6 +73,17 @@ class TwinParams:
     firmware_name: str = "CDMSense-Twin"
     firmware_version: str = "1.0.0"
 
+    # --- trial-to-trial imperfections (all 0 by default: a perfectly repeatable rig) ---------
+    # Drawn afresh each time the racks are placed (SLIDE or by hand: the start of every trial)
+    # from their own generator, seeded from ``seed``; see :meth:`paper_conditions`.
+    rfs_offset_sigma: float = 0.0  # SD of the flat resistance's relative offset per placement
+    rfs_drift_sigma_per_s: float = 0.0  # SD of a per-placement linear drift (relative per s)
+    hysteresis_trial_sigma: float = 0.0  # SD of a per-placement scale of the friction play
+    placement_sigma_mm: float = 0.0  # SD of the sensor tip's offset from where its rack reads
+
+    # --- camera ground truth (used by ``sim-dataset``'s world truth, not by the physics) -----
+    camera_noise_mm: float = 0.13 / 10.37  # SD per frame and axis: 0.13 px at 10.37 px/mm
+
     # Longest integration step while something moves; nothing is integrated when all is still.
     max_substep_s: float = field(default=0.005, repr=False)
 
@@ -98,6 +110,57 @@ class TwinParams:
             raise ValueError("oversample, mm_per_count and max_steps must be positive")
         if not 1 <= self.sample_rate_hz <= 500:
             raise ValueError("sample rate must be 1..500 Hz")
+        imperfections = (self.rfs_offset_sigma, self.rfs_drift_sigma_per_s,
+                         self.hysteresis_trial_sigma, self.placement_sigma_mm,
+                         self.camera_noise_mm)
+        if any(not (math.isfinite(v) and v >= 0) for v in imperfections):
+            raise ValueError("noise and trial-to-trial sigmas must be finite and >= 0")
+
+    @classmethod
+    def paper_conditions(cls, seed: int = 0, **overrides: object) -> TwinParams:
+        """The twin with the imperfections the paper's rig plausibly has (defaults untouched).
+
+        The defaults are a perfectly repeatable rig with only ADC noise, encoder quantisation
+        and the camera's calibration residual. This preset raises each imperfection to a
+        plausible level for the real bench (``docs/training.md``, "Under the paper's
+        conditions", has the table):
+
+        ==========================  ==========  ================================================
+        knob                        value       why
+        ==========================  ==========  ================================================
+        ``adc_noise_lsb``           3.0         an Arduino 10-bit ADC on a flex-sensor divider
+                                                with motor drivers nearby: 2-4 LSB per read
+        ``rfs_offset_sigma``        0.015       the flat reading of an FS-L-095 shifts by a few
+                                                per cent when the strip re-seats in its channel
+                                                (sliding, temperature): 1.5 % = 3.8 LSB at flat
+        ``rfs_drift_sigma_per_s``   2e-5        slow baseline creep during a 5-min trial: about
+                                                0.6 % (1.5 LSB) over a trial, the paper's
+                                                "RFS drifting"
+        ``hysteresis_trial_sigma``  0.2         tendon-notch friction varies from trial to trial
+                                                (lubrication, wear, re-tensioning): ±20 %
+        ``placement_sigma_mm``      0.25        the strip's seat in the rack: the tip sits
+                                                0.25 mm (SD) off the encoder's depth per trial
+        ``camera_noise_mm``         0.08        marker centroids under real lighting: ~0.8 px at
+                                                10.37 px/mm, 6x the 0.13 px reprojection error
+        ==========================  ==========  ================================================
+        """
+        values: dict[str, object] = {
+            "seed": seed,
+            "adc_noise_lsb": 3.0,
+            "rfs_offset_sigma": 0.015,
+            "rfs_drift_sigma_per_s": 2e-5,
+            "hysteresis_trial_sigma": 0.2,
+            "placement_sigma_mm": 0.25,
+            "camera_noise_mm": 0.08,
+        }
+        values.update(overrides)
+        return dataclasses.replace(cls(), **values)  # type: ignore[arg-type]
+
+    @property
+    def has_trial_variation(self) -> bool:
+        """Any trial-to-trial imperfection switched on (the world then draws per placement)."""
+        return (self.rfs_offset_sigma > 0 or self.rfs_drift_sigma_per_s > 0
+                or self.hysteresis_trial_sigma > 0 or self.placement_sigma_mm > 0)
 
     # --- derived quantities -----------------------------------------------------------------
 

@@ -107,9 +107,12 @@ class RfsChannel:
         """The resistance the sensor will reach if nothing changes (creep fully relaxed)."""
         return self._static_ohm
 
-    def read_adc(self, noise_lsb: Sequence[float]) -> float:
-        """One oversampled sample: the mean of noisy, integer ADC reads, one per noise value."""
-        clean = divider_adc(self.resistance_ohm, self._p)
+    def read_adc(self, noise_lsb: Sequence[float], gain: float = 1.0) -> float:
+        """One oversampled sample: the mean of noisy, integer ADC reads, one per noise value.
+
+        ``gain`` multiplies the resistance first (a baseline offset or drift; 1 = none).
+        """
+        clean = divider_adc(self.resistance_ohm * gain, self._p)
         top = self._p.adc_max
         total = sum(min(max(round(clean + n), 0), top) for n in noise_lsb)
         return total / len(noise_lsb)

@@ -93,6 +93,16 @@ class TwinWorld:
                                                       "R": RackEncoder(params)}
         self._rfs: dict[SensorSide, RfsChannel] = {"L": RfsChannel("L", params),
                                                    "R": RfsChannel("R", params)}
+        # Trial-to-trial imperfections (TwinParams.paper_conditions): their own generator, so
+        # switching them on leaves the ADC noise stream alone; drawn at every rack placement.
+        self._trial_rng = np.random.default_rng([params.seed, 0x7121A1])
+        self._rfs_offset: dict[SensorSide, float] = {"L": 0.0, "R": 0.0}
+        self._rfs_drift_per_s: dict[SensorSide, float] = {"L": 0.0, "R": 0.0}
+        self._drift_t0: dict[SensorSide, float] = {"L": self._t, "R": self._t}
+        self.placements = 0
+        self._play_scale = 1.0
+        if params.has_trial_variation:
+            self._new_placement(("L", "R"))
         self._settle(0.0)
 
     # --- time ---------------------------------------------------------------------------------
@@ -154,13 +164,19 @@ class TwinWorld:
         """Drive rack ``L``, ``R`` or both (``B``) to an encoder reading (needs ``slide``)."""
         if not self.params.slide:
             raise RuntimeError("this rig has no rack motors (slide=False)")
-        for s in self._sides(side):
+        sides = self._sides(side)
+        if self.params.has_trial_variation:
+            self._new_placement(sides)
+        for s in sides:
             self._racks[s].start(target_counts)
             self._racks[s].step(0.0, self._delta_e_fn(s))
 
     def move_rack_by_hand(self, side: RackSide, counts: int) -> None:
         """Slide rack(s) by hand, at once, until the encoder reads ``counts`` (for slide=False)."""
-        for s in self._sides(side):
+        sides = self._sides(side)
+        if self.params.has_trial_variation:
+            self._new_placement(sides)
+        for s in sides:
             self._racks[s].set_by_hand(counts, self._delta_e_fn(s))
         self._settle(0.0)
 
@@ -218,14 +234,29 @@ class TwinWorld:
         return (self._racks["L"].tip_depth_mm, self._racks["R"].tip_depth_mm)
 
     def rfs_resistance_ohm(self) -> tuple[float, float]:
-        """``(R_L, R_R)``: the true sensor resistances now (with creep, without noise)."""
-        return (self._rfs["L"].resistance_ohm, self._rfs["R"].resistance_ohm)
+        """``(R_L, R_R)``: the true sensor resistances now (with creep, offset and drift,
+        without noise)."""
+        return (self._rfs["L"].resistance_ohm * self._rfs_gain("L"),
+                self._rfs["R"].resistance_ohm * self._rfs_gain("R"))
 
     def rfs_adc(self) -> tuple[float, float]:
         """``(rl, rr)``: one oversampled, noisy ADC sample of each divider (draws from the rng)."""
         noise = self._rng.normal(0.0, self.params.adc_noise_lsb,
                                  (2, self.params.oversample)).tolist()
-        return (self._rfs["L"].read_adc(noise[0]), self._rfs["R"].read_adc(noise[1]))
+        return (self._rfs["L"].read_adc(noise[0], self._rfs_gain("L")),
+                self._rfs["R"].read_adc(noise[1], self._rfs_gain("R")))
+
+    def play_scale(self) -> float:
+        """The friction play's scale for the present trial (1 = nominal)."""
+        return self._play_scale
+
+    def rfs_offset(self) -> tuple[float, float]:
+        """``(L, R)`` relative baseline offset of the sensors at the last placement."""
+        return (self._rfs_offset["L"], self._rfs_offset["R"])
+
+    def seat_offset_mm(self) -> tuple[float, float]:
+        """``(L, R)``: how far each sensor tip sits beyond the depth its encoder implies."""
+        return (self._racks["L"].seat_offset_mm, self._racks["R"].seat_offset_mm)
 
     @property
     def tip_angle_deg(self) -> float:
@@ -260,6 +291,31 @@ class TwinWorld:
         return np.degrees(self._cdm.notch_angles_rad)
 
     # --- internals ----------------------------------------------------------------------------
+
+    def _rfs_gain(self, side: SensorSide) -> float:
+        """Resistance multiplier of a sensor's baseline offset and drift (exactly 1 by default)."""
+        if not self.params.has_trial_variation:
+            return 1.0
+        return 1.0 + self._rfs_offset[side] + self._rfs_drift_per_s[side] * (
+            self._t - self._drift_t0[side])
+
+    def _new_placement(self, sides: tuple[SensorSide, ...]) -> None:
+        """A new trial's imperfections: the racks are placed (SLIDE or by hand).
+
+        The placed sensors get a new baseline offset, drift rate and seat in their rack; the
+        CDM's friction gets a new scale (re-drawn at every placement, as friction is not the
+        same from one trial to the next).
+        """
+        p, rng = self.params, self._trial_rng
+        self.placements += 1
+        for s in sides:
+            self._rfs_offset[s] = float(rng.normal(0.0, p.rfs_offset_sigma))
+            self._rfs_drift_per_s[s] = float(rng.normal(0.0, p.rfs_drift_sigma_per_s))
+            self._drift_t0[s] = self._t
+            self._racks[s].seat_offset_mm = float(rng.normal(0.0, p.placement_sigma_mm))
+        scale = float(rng.normal(1.0, p.hysteresis_trial_sigma))
+        self._play_scale = min(max(scale, 0.3), 1.7)
+        self._cdm.set_play_scale(self._play_scale)
 
     def _sides(self, side: RackSide) -> tuple[SensorSide, ...]:
         if side == "B":

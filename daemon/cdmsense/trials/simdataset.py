@@ -116,7 +116,9 @@ async def sim_dataset(
 ) -> Path:
     """Run ``spec`` on a twin seeded with ``seed``; write the archive and its CSVs into ``out``.
 
-    Returns the archive's path (``out/cdmsense-dataset-seed<N>.zip``); ``out/paper``,
+    ``params`` replaces the twin's parameters (e.g. ``TwinParams.paper_conditions(seed)``; its
+    ``camera_noise_mm`` is the world truth's noise); give it a ``watchdog_s`` that suits the
+    time scale. Returns the archive's path (``out/cdmsense-dataset-seed<N>.zip``); ``out/paper``,
     ``out/full`` and ``out/manifest.json`` hold its extracted content. Raises ``RuntimeError``
     if the campaign does not complete.
     """
@@ -141,9 +143,10 @@ async def sim_dataset(
                     camera: GroundTruthSource | None = None
                     calibration: dict[str, Any] | None = None
                     if ground_truth == "world":
-                        camera = TwinJointTruth(twin.world, clock, seed=seed)
+                        camera = TwinJointTruth(twin.world, clock, seed=seed,
+                                                noise_mm=twin_params.camera_noise_mm)
                         calibration = {"source": "twin world joints",
-                                       "noise_mm_per_frame": CAMERA_NOISE_MM}
+                                       "noise_mm_per_frame": twin_params.camera_noise_mm}
                     elif ground_truth == "camera":
                         camera, calibration = await stack.enter_async_context(
                             _rendered_camera(twin, seed))
