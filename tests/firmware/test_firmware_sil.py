@@ -30,7 +30,11 @@ def test_hello_protocol_1(sil_rig: SilRig) -> None:
     # the board, as DTR does, so this may be the second boot, with the positions kept).
     boot = [proto.LineDecoder().feed(t.line.encode() + b"\n")[0] for t in sil_rig.tap()[:4]]
     banners = list(itertools.pairwise(boot))
-    assert (proto.Hello("cdm_rig", "1.0.0", 1, ()), proto.Event("RESET", "NONE_KEPT")) in banners
+    # Whether the positions survive depends on whether the first boot had run far enough to mark
+    # its RAM before the port opened (a loaded machine opens it sooner): both are correct boots.
+    assert any(a == proto.Hello("cdm_rig", "1.0.0", 1, ())
+               and b in (proto.Event("RESET", "NONE_KEPT"), proto.Event("RESET", "NONE"))
+               for a, b in banners), banners
 
 
 def test_cold_boot_banner(firmware_built: None) -> None:
