@@ -191,7 +191,9 @@ async def test_a_silent_host_trips_the_firmware_watchdog_which_stops_the_actuato
         stopped_at = twin.world.actuator_steps()
         await asyncio.sleep(0.3)  # 3 s of twin time: a motor still driven would move 1200 steps
         assert twin.world.actuator_steps() == stopped_at and not twin.world.moving
-        assert 2.0 <= tripped_after_s < 3.0
+        # The watchdog counts from the last host line, which may have gone out up to one PING
+        # period (12.5 ms real = 0.125 s of twin time) before we marked the host silent.
+        assert 2.0 - 0.13 <= tripped_after_s < 3.0
         assert stopped_at[0] % 100 != 0  # stopped between two steps' targets
         sample = link.latest_sample
         assert sample is not None and sample.watchdog_tripped and not sample.moving
