@@ -140,9 +140,7 @@ async def test_two_browsers_both_see_the_stream(browser: Browser, daemon: Daemon
 async def test_server_422_detail_shows_under_the_field(browser: Browser,
                                                        daemon: DaemonProcess) -> None:
     page = await open_dashboard(browser, daemon)
-    if await page.locator("#panel-trials.unavailable").count():
-        # Without the trials router there is no form to validate against.
-        pytest.skip("trials API absent in this build")
+    assert not await page.locator("#panel-trials.unavailable").count(), "trials panel missing"
     await page.fill("#trial-form input[name=max_steps]", "25")
     await page.fill("#trial-form input[name=increment]", "10")
     async with page.expect_response("**/api/trials") as answer:

@@ -18,8 +18,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 @pytest.fixture(autouse=True)
 def _needs_trials(daemon: DaemonProcess) -> None:
     reason = trials_available(daemon)
-    if reason is not None:
-        pytest.skip(reason)
+    assert reason is None, reason
 
 
 async def fill_trial(page: Page, *, max_steps: int, settle_s: float = 0.0, label: str = "") -> None:

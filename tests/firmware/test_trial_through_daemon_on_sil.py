@@ -64,10 +64,6 @@ def test_a_short_trial_runs_to_completion_on_the_sil_firmware(
         assert (hello["name"], hello["protocol"], hello["caps"]) == ("cdm_rig", 1, ["slide"])
 
         created = client.post("/api/trials", json=SPEC, headers=daemon.auth)
-        if created.status_code == 503 and "trial manager" in created.text:
-            pytest.skip(
-                "cdmsense serve has no trial manager wired in yet; this test runs as soon as it has"
-            )
         assert created.status_code == 201, created.text
         trial_id = created.json()["id"]
         deadline = time.monotonic() + 60

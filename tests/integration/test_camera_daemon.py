@@ -500,8 +500,7 @@ def test_unusable_camera_options_are_refused(tmp_path: Path) -> None:
 def test_the_daemon_serves_the_twin_camera(tmp_path: Path) -> None:
     with running_daemon(tmp_path, "--rig", "sim", "--camera", "sim") as proc, \
             proc.client() as client:
-        if client.get("/api/status").json()["camera"] is None:
-            pytest.skip("cdmsense serve does not wire --camera sim to the camera service yet")
+        assert client.get("/api/status").json()["camera"] is not None, "--camera sim not wired"
         assert wait_until(lambda: client.get("/api/camera/snapshot.jpg").status_code == 200, 30)
         snapshot = client.get("/api/camera/snapshot.jpg")
         assert decode_jpeg(snapshot.content).shape == (1080, 1920, 3)
