@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable
 from typing import Literal
 
 from fastapi import APIRouter, HTTPException, Response, status
@@ -66,6 +67,15 @@ def rig_error(exc: RigError) -> HTTPException:
     return HTTPException(status.HTTP_502_BAD_GATEWAY, str(exc))
 
 
+async def _send(call: Awaitable[None], command: str) -> CommandResult:
+    """Await one rig command; a rig fault becomes the HTTP answer that says what went wrong."""
+    try:
+        await call
+    except RigError as exc:
+        raise rig_error(exc) from exc
+    return CommandResult(command=command)
+
+
 def _refuse_during_trial(services: Services, command: str) -> None:
     """A manual motion would spoil the running trial's rows: refuse it (STOP is always fine)."""
     running = services.trials.status() if services.trials is not None else None
@@ -113,38 +123,23 @@ def router() -> APIRouter:
     @api.post("/stop", response_model=CommandResult)
     async def stop(services: ServicesDep) -> CommandResult:
         """E-stop: stop both actuators now. Always accepted while the rig is connected."""
-        try:
-            await services.rig.stop()
-        except RigError as exc:
-            raise rig_error(exc) from exc
-        return CommandResult(command="STOP")
+        return await _send(services.rig.stop(), "STOP")
 
     @api.post("/zero", response_model=CommandResult)
     async def zero(services: ServicesDep) -> CommandResult:
         """Zero both encoders."""
-        try:
-            await services.rig.zero()
-        except RigError as exc:
-            raise rig_error(exc) from exc
-        return CommandResult(command="ZERO")
+        return await _send(services.rig.zero(), "ZERO")
 
     @api.post("/rate", response_model=CommandResult)
     async def rate(body: RateRequest, services: ServicesDep) -> CommandResult:
         """Set the firmware's sample rate in Hz."""
-        try:
-            await services.rig.set_rate(body.hz)
-        except RigError as exc:
-            raise rig_error(exc) from exc
-        return CommandResult(command=f"RATE {body.hz}")
+        return await _send(services.rig.set_rate(body.hz), f"RATE {body.hz}")
 
     @api.post("/slide", response_model=CommandResult)
     async def slide(body: SlideRequest, services: ServicesDep) -> CommandResult:
         """Move the RFS rack(s) to an encoder count (firmware with the `slide` capability)."""
-        _refuse_during_trial(services, f"SLIDE {body.side} {body.target}")
-        try:
-            await services.rig.slide(body.side, body.target, wait=body.wait)
-        except RigError as exc:
-            raise rig_error(exc) from exc
-        return CommandResult(command=f"SLIDE {body.side} {body.target}")
+        command = f"SLIDE {body.side} {body.target}"
+        _refuse_during_trial(services, command)
+        return await _send(services.rig.slide(body.side, body.target, wait=body.wait), command)
 
     return api
