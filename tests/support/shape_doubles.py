@@ -20,6 +20,7 @@ class Prediction:
 
     joints_mm: Mapping[int, tuple[float, float]]
     latency_us: float
+    r90_mm: Mapping[int, float] = field(default_factory=dict)
 
 
 MM_PER_COUNT = 0.02
@@ -38,7 +39,17 @@ def sample(seq: int, section: int = 1, rl: float = 500.0) -> Sample:
     return Sample(seq=seq, t_ms=seq * 50, rl=rl, rr=510.0, el=counts, er=counts, ma=100, mb=0)
 
 
-class PaperModel:
+class Stateless:
+    """What every estimator answers beside ``predict``: a model of the sections only (no depth
+    input), with no history to tell the samples' seqs."""
+
+    any_depth = False
+
+    def note_seq(self, seq: int) -> None:
+        pass
+
+
+class PaperModel(Stateless):
     """The joint at the sensors' section: (20 k, rl / 100)."""
 
     def __init__(self, cost_us: float = 0.0) -> None:
@@ -57,7 +68,7 @@ class PaperModel:
         return Prediction({section: (20.0 * section, rl / 100.0)}, self.cost_us)
 
 
-class FullShapeModel:
+class FullShapeModel(Stateless):
     def predict(self, rl: float, rr: float, el_mm: float, er_mm: float, section: int) -> Any:
         return Prediction({n: (20.0 * n, float(n)) for n in range(1, 6)}, 1.0)
 

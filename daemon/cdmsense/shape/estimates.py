@@ -37,21 +37,11 @@ def usable_joints(joints: Mapping[int, tuple[float, float]]) -> dict[int, tuple[
             if 1 <= n <= N_JOINTS and math.isfinite(x) and math.isfinite(y)}
 
 
-def usable_radii(prediction: object) -> dict[int, float]:
-    """The finite, non-negative 90 % radii (mm) a prediction carries (``r90_mm``), if any: an
-    estimator without a calibration, or an older one, has none (DESIGN §6: the key is optional)."""
-    raw = getattr(prediction, "r90_mm", None)
-    if not isinstance(raw, Mapping):
-        return {}
-    out: dict[int, float] = {}
-    for n, r in raw.items():
-        try:
-            value = float(r)
-        except (TypeError, ValueError):
-            continue
-        if 1 <= int(n) <= N_JOINTS and math.isfinite(value) and value >= 0:
-            out[int(n)] = value
-    return out
+def usable_radii(radii: Mapping[int, float]) -> dict[int, float]:
+    """The finite, non-negative 90 % radii (mm) of joints 1..5 of a prediction's ``r90_mm``: a
+    model without a calibration has none (DESIGN §6: the key is optional)."""
+    return {int(n): float(r) for n, r in radii.items()
+            if 1 <= n <= N_JOINTS and math.isfinite(r) and r >= 0}
 
 
 class JointBoard:

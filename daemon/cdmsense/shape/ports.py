@@ -8,7 +8,7 @@ The stream imports no device class: :class:`~cdmsense.rig.link.RigLink` satisfie
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 from cdmsense.protocol import Sample
 
@@ -37,21 +37,27 @@ class Prediction(Protocol):
     @property
     def latency_us(self) -> float: ...
 
+    @property
+    def r90_mm(self) -> Mapping[int, float]:
+        """``{joint: radius}`` mm of the calibrated 90 % interval; empty without one."""
+        ...
+
 
 class JointEstimator(Protocol):
     """The calibration network: sensor readings in, joint estimate(s) out. ``predict`` raises
-    when no model is loaded; the stream then has no estimate (the camera stays truth)."""
+    when no model is loaded; the stream then has no estimate (the camera stays truth).
+
+    ``any_depth``: the active model takes the depth as an input, so it answers at every depth
+    (not only at a section). ``note_seq`` is told the ``seq`` of each sample before its
+    ``predict``, so a model with a history can reset on a gap (a stateless one ignores it)."""
+
+    @property
+    def any_depth(self) -> bool: ...
+
+    def note_seq(self, seq: int) -> None: ...
 
     def predict(self, rl: float, rr: float, el_mm: float, er_mm: float,
                 section: int) -> Prediction: ...
-
-
-@runtime_checkable
-class SequencedEstimator(Protocol):
-    """An estimator with a history (``cdmsense.estimator.Estimator`` satisfies it): told the
-    ``seq`` of each sample before its ``predict``, so it can reset on a gap."""
-
-    def note_seq(self, seq: int) -> None: ...
 
 
 class MarkerTruth(Protocol):

@@ -32,6 +32,7 @@ from typing_extensions import TypedDict
 
 from cdmsense.bus import Subscription
 from cdmsense.clock import Clock, MonotonicClock
+from cdmsense.estop import LatchEvent, Listener
 from cdmsense.protocol import Sample
 from cdmsense.rig.errors import CommandRejected, InterruptCause, MotionInterrupted, RigError
 from cdmsense.shape.fusion import ReadingModel, ScanFusion
@@ -167,12 +168,12 @@ class ScanMode:
             self._why = why
             self._task.cancel()
 
-    async def run(self, subscribe_estop: Callable[[Callable[[object], None]], Callable[[], None]]
+    async def run(self, subscribe_estop: Callable[[Listener], Callable[[], None]]
                   | None = None) -> None:
         """The daemon's worker: hears the e-stop (any engagement ends a scan at once) until
         cancelled, then ends a scan in progress."""
-        def on_latch(event: object) -> None:
-            if getattr(event, "kind", None) == "engaged":
+        def on_latch(event: LatchEvent) -> None:
+            if event.kind == "engaged":
                 self.abort("the e-stop was pressed")
 
         unsubscribe = subscribe_estop(on_latch) if subscribe_estop is not None else None

@@ -24,7 +24,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from typing_extensions import TypedDict
@@ -39,9 +39,11 @@ from cdmsense.shape.ports import (
     MarkerTruth,
     Prediction,
     SampleSource,
-    SequencedEstimator,
     TruthCamera,
 )
+
+if TYPE_CHECKING:
+    from cdmsense.shape.scan_mode import ScanStatus
 
 log = logging.getLogger(__name__)
 
@@ -62,9 +64,11 @@ class ScanFeed(Protocol):
     @property
     def updated_at_s(self) -> float | None: ...
 
-    def joints_mm(self) -> Any: ...
+    def joints_mm(self) -> np.ndarray | None:
+        """The fused shape, ``(5, 2)`` mm, joint 1 first; None before a reading."""
+        ...
 
-    def status(self) -> Any: ...
+    def status(self) -> ScanStatus: ...
 
 
 class ShapeStreamStatus(TypedDict):
@@ -112,8 +116,6 @@ class ShapeStream:
         self._last_infer_s: float | None = None
         self.rig = rig
         self.estimator = estimator
-        # A history-aware estimator is told each fed sample's seq (it resets on a gap).
-        self._sequenced = estimator if isinstance(estimator, SequencedEstimator) else None
         self.camera = camera
         self.mm_per_count = mm_per_count
         self.section_depths_mm = tuple(section_depths_mm)
@@ -228,7 +230,7 @@ class ShapeStream:
         # The network only knows the sensors at a section; between sections it has no answer
         # (a depth model, which takes the depth as an input, answers at every depth).
         at_section = abs(depth_mm - self.section_depths_mm[section - 1]) <= SECTION_TOLERANCE_MM
-        any_depth = bool(getattr(self.estimator, "any_depth", False))
+        any_depth = self.estimator is not None and self.estimator.any_depth
         infer_us = 0.0
         scan = self.scan
         if scan is not None and scan.active:
@@ -248,8 +250,8 @@ class ShapeStream:
         if joints is None or at is None:
             return
         arcs = dict(zip(range(1, 6), self.section_depths_mm, strict=False))
-        self.board.update("scan", {n + 1: (float(x), float(y)) for n, (x, y) in
-                                   enumerate(np.asarray(joints).reshape(-1, 2)[:5])}, at, arcs)
+        self.board.update("scan", {n: (float(x), float(y)) for n, (x, y) in
+                                   enumerate(joints.tolist(), start=1)}, at, arcs)
 
     @staticmethod
     def _with_scan(frame: ShapeFrame, scan: ScanFeed) -> ShapeFrame:
@@ -265,8 +267,8 @@ class ShapeStream:
         assert estimator is not None
         args = (sample.rl, sample.rr, el_mm, er_mm, section)
         try:
-            if self._sequenced is not None:
-                self._sequenced.note_seq(sample.seq)
+            # A history-aware model is told each fed sample's seq (it resets on a gap).
+            estimator.note_seq(sample.seq)
             if self.infer_in_thread:
                 if self._executor is None:
                     self._executor = ThreadPoolExecutor(1, thread_name_prefix="shape-infer")
@@ -276,7 +278,7 @@ class ShapeStream:
             else:
                 result, call_us = _timed(estimator.predict, args)
             joints = usable_joints(result.joints_mm)
-            radii = usable_radii(result)
+            radii = usable_radii(result.r90_mm)
         except asyncio.CancelledError:
             raise
         except Exception as exc:
