@@ -12,6 +12,9 @@ CDM_LENGTH_MM = 102.14  # steerable length
 CDM_NOTCHES = 26  # flexible joints along it
 CDM_OUTER_DIAMETER_MM = 18.0
 CDM_INNER_DIAMETER_MM = 12.0
+# The wall channels the RFS slide in sit midway through the wall: the mean of the outer and
+# inner radii from the neutral axis (7.5 mm), the lever of a bend on the encoders (DESIGN §1).
+CHANNEL_OFFSET_MM = (CDM_OUTER_DIAMETER_MM + CDM_INNER_DIAMETER_MM) / 4
 MARKER_NOTCHES: tuple[int, int, int, int, int] = (5, 10, 15, 20, 25)  # red markers, joints 1..5
 RFS_ACTIVE_LENGTH_MM = 95.25  # Spectra Symbol FS-L-095
 RFS_LENGTH_MM = 112.24

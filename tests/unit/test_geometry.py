@@ -16,6 +16,8 @@ from support.twin import running_app
 ROOT = Path(__file__).resolve().parents[2]
 # The paper's numbers that are the rig's geometry, as a source file would write them.
 NUMBERS = re.compile(r"(?<![\d.])(102\.14|95\.25|112\.24)(?![\d])")
+# A dimension that is a common number elsewhere (7.5): caught where a source file sets it.
+ASSIGNED = re.compile(r"(=|:)\s*(7\.5)(?![\d])")
 
 
 def test_no_source_file_but_geometry_states_the_rigs_dimensions() -> None:
@@ -25,7 +27,8 @@ def test_no_source_file_but_geometry_states_the_rigs_dimensions() -> None:
             if path == ROOT / "daemon" / "cdmsense" / "geometry.py":
                 continue
             for n, line in enumerate(path.read_text().splitlines(), 1):
-                if NUMBERS.search(line.split("#")[0]):
+                code = line.split("#")[0]
+                if NUMBERS.search(code) or ASSIGNED.search(code):
                     found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
     assert not found, "the rig's dimensions stated outside cdmsense/geometry.py:\n" + "\n".join(
         found)
@@ -36,6 +39,7 @@ def test_the_section_depths_are_the_marker_notches_centres() -> None:
     assert tuple(
         round((n - 0.5) * pitch, 3) for n in geometry.MARKER_NOTCHES) == geometry.SECTION_DEPTHS_MM
     assert Settings().section_depths_mm == geometry.SECTION_DEPTHS_MM
+    assert geometry.CHANNEL_OFFSET_MM == 7.5  # midway through the wall: (9 + 6) / 2 mm
 
 
 async def test_the_dashboard_gets_them_from_the_daemon(tmp_path: Path) -> None:

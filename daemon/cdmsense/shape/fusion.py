@@ -39,6 +39,7 @@ import numpy.typing as npt
 from cdmsense.geometry import (
     CDM_LENGTH_MM,
     CDM_NOTCHES,
+    CHANNEL_OFFSET_MM,
     MARKER_NOTCHES,
     RFS_ACTIVE_LENGTH_MM,
     marker_depth_mm,
@@ -47,7 +48,6 @@ from cdmsense.geometry import (
 FloatArray = npt.NDArray[np.float64]
 Side = Literal["L", "R"]
 SIDE_SIGN: dict[Side, float] = {"L": 1.0, "R": -1.0}
-CHANNEL_OFFSET_MM = 7.5  # the wall channels' distance from the neutral axis (DESIGN §1)
 MARKER_ARCS_MM: tuple[float, ...] = tuple(marker_depth_mm(n) for n in MARKER_NOTCHES)
 READING_MODEL_FORMAT = "cdmsense-scan-reading-model/1"
 

@@ -66,7 +66,7 @@ class TwinParams:
     adc_noise_lsb: float = 1.5  # standard deviation of one ADC read
     oversample: int = 4  # the firmware averages this many reads per sample
     # Wall channels sit at this distance from the neutral axis: mean of the OD and ID radii.
-    channel_offset_mm: float = 7.5
+    channel_offset_mm: float = geometry.CHANNEL_OFFSET_MM
 
     # --- encoders and racks ---------------------------------------------------------------
     mm_per_count: float = 0.02

@@ -44,7 +44,7 @@ SUBSETS: dict[str, str] = {
     "rfs_section": "R_L, R_R and the section (no encoder)",
     "rfs_mean_position": "R_L, R_R, (E_L + E_R)/2 (no encoder difference)",
 }
-NOMINAL_CHANNEL_OFFSET_MM = 7.5
+NOMINAL_CHANNEL_OFFSET_MM = geometry.CHANNEL_OFFSET_MM
 POLY_DEGREE = 3
 POLY_RIDGE = 1e-2
 
