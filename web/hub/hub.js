@@ -18,8 +18,11 @@ function el(tag, attrs = {}, ...children) {
   return node;
 }
 
+// A request that hangs is given up after this (a hung one must not hold the polling up).
+const REQUEST_TIMEOUT_MS = 10000;
+
 async function api(method, path, body) {
-  const init = { method, headers: {} };
+  const init = { method, headers: {}, signal: AbortSignal.timeout(REQUEST_TIMEOUT_MS) };
   if (body !== undefined) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(body);
@@ -143,7 +146,8 @@ function size(bytes) {
 }
 
 async function refreshArchives() {
-  const r = await api("GET", "/api/archives");
+  let r;
+  try { r = await api("GET", "/api/archives"); } catch { return; }  // timed out: next round
   if (!r.ok) return;
   const body = $("archive-rows");
   body.replaceChildren(...r.data.map((a) => el("tr", { "data-name": a.name },
