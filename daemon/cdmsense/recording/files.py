@@ -198,6 +198,10 @@ class FileWriterThread:
         writer.add_metadata(tp.METADATA_NAME, {k: json.dumps(v) for k, v in
                                                task.metadata.items()})
         f = _File(task.path, stream, writer)
+        trial = task.metadata.get("trial")
+        if isinstance(trial, dict):
+            for other in self._files.values():  # the run's file holds this trial too
+                other.writer.add_metadata(tp.TRIAL_METADATA_NAME, {"trial": json.dumps(trial)})
         if previous is not None:
             _copy_messages(previous, f)
         f.writer.flush()  # type: ignore[no-untyped-call]

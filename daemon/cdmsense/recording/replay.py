@@ -67,6 +67,7 @@ def load_replay(path: Path, speed: float = 1.0) -> ReplaySession:
     samples: list[TimedSample] = []
     rows: list[RecordedRow] = []
     metadata: dict[str, str] = {}
+    trials: dict[int, dict[str, Any]] = {}  # a run's file: one metadata record per trial
     images = 0
     first_ns: int | None = None
     last_ns = 0
@@ -76,6 +77,10 @@ def load_replay(path: Path, speed: float = 1.0) -> ReplaySession:
                 channels[record.id] = record.topic
             elif isinstance(record, Metadata) and record.name == tp.METADATA_NAME:
                 metadata = dict(record.metadata)
+            elif isinstance(record, Metadata) and record.name == tp.TRIAL_METADATA_NAME:
+                seen = _json(record.metadata.get("trial", ""))
+                if isinstance(seen, dict) and isinstance(seen.get("id"), int):
+                    trials[seen["id"]] = seen
             elif isinstance(record, Message):
                 topic = channels.get(record.channel_id)
                 if topic == tp.SAMPLE:
@@ -103,7 +108,6 @@ def load_replay(path: Path, speed: float = 1.0) -> ReplaySession:
                     .replace(",", " ") or "recorded", protocol=p.PROTOCOL_VERSION)
     timeline = Timeline(first_ns, last_ns, speed=speed, paused=True)  # until the link opens
     opener = ReplayPortOpener(str(path), samples, hello, timeline)
-    trials: dict[int, dict[str, Any]] = {}
     trial = info.get("trial")
     if isinstance(trial, dict) and isinstance(trial.get("id"), int):
         trials[trial["id"]] = trial

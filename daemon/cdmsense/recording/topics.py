@@ -24,6 +24,9 @@ TRIAL_ROW = "/trial/row"
 
 PROFILE = ""  # not a ROS profile: plain JSON channels
 METADATA_NAME = "cdmsense"
+# One more metadata record per trial in a file that is not the trial's own (the whole run's):
+# {"trial": <the trial's JSON, as in the trial file's "trial" key>}, so its replay knows the spec.
+TRIAL_METADATA_NAME = "cdmsense.trial"
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -64,14 +67,23 @@ SIGNALS_SCHEMA = _obj({
     "B": {**_INT, "description": "actuator B, steps"},
 }, "cdmsense.Signals: the network's inputs and the actuators, ready to plot")
 
-_JOINT = _obj({"n": _INT, "x": _NUM, "y": _NUM, "age_ms": _NUM, "source": _STR,
+_JOINT = _obj({"n": _INT, "x": _NUM, "y": _NUM, "age_ms": _NUM,
+               "source": {**_STR, "description": "model (the network) or scan (the scan fusion)"},
+               "stale": {"type": "boolean"},
+               "s_mm": {**_NUM, "description": "arc length of the estimated point, mm"},
                "sigma_mm": _NUM, "r90_mm": {**_NUM, "description": "90 % radius, mm"}})
+_SCAN = _obj({"state": _STR, "sweeps": _INT,
+              "depth_mm": {"type": ["number", "null"], "description": "racks' depth, mm"}})
 ESTIMATE_SCHEMA = _obj({
     "type": _STR, "seq": _INT, "t": _NUM, "joints": _arr(_JOINT),
     "curve": _arr(_arr(_NUM)), "tip_deg": _NUM,
     "truth": {"type": ["array", "null"], "items": _arr(_NUM)},
     "latency_us": _obj({"infer": _NUM, "total": _NUM}), "section": _INT,
-    "model": {"type": "boolean"},
+    "model": {"type": "boolean"}, "model_state": _STR, "at_section": {"type": "boolean"},
+    "stale_after_ms": _NUM, "camera": _STR,
+    "sample": _obj({"t_ms": _INT, "rl": _NUM, "rr": _NUM, "el_mm": _NUM, "er_mm": _NUM,
+                    "ma": _INT, "mb": _INT, "flags": _INT}),
+    "scan": {**_SCAN, "description": "present while the scan mode runs"},
 }, "cdmsense.Estimate: one /ws/shape frame (DESIGN §6), joints in mm, with uncertainty "
    "fields when the estimator gives them")
 
