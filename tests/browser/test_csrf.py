@@ -19,9 +19,8 @@ import httpx
 import pytest
 from playwright.async_api import Browser
 
+from support.browser import Console, open_dashboard, rest
 from support.daemon import DaemonProcess
-
-from .conftest import Console, open_dashboard, rest
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -9,9 +9,8 @@ import pytest
 from playwright.async_api import Browser, Page
 
 from cdmsense.config import Settings
+from support.browser import Console, open_dashboard, rest, status
 from support.daemon import DaemonProcess, wait_until
-
-from .conftest import Console, open_dashboard, rest, status
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -10,9 +10,8 @@ from pathlib import Path
 import pytest
 from playwright.async_api import Browser
 
+from support.browser import DOCS_IMG, Console, open_dashboard, rest, rig_ready
 from support.daemon import DaemonProcess, running_daemon, wait_until
-
-from .conftest import DOCS_IMG, Console, open_dashboard, rest, rig_ready
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

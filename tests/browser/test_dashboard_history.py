@@ -13,9 +13,8 @@ from typing import Any
 import pytest
 from playwright.async_api import Browser, expect
 
+from support.browser import DOCS_IMG, Console, open_dashboard, rest, status
 from support.daemon import DaemonProcess
-
-from .conftest import DOCS_IMG, Console, open_dashboard, rest, status
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -19,9 +19,8 @@ from playwright.async_api import Browser, Page
 
 from cdmsense.config import Settings
 from cdmsense.estimator.intervals import radii_of
+from support.browser import DOCS_IMG, REPO, Console, open_dashboard, rest, rig_ready
 from support.daemon import DaemonProcess, running_daemon, wait_until
-
-from .conftest import DOCS_IMG, REPO, Console, open_dashboard, rest, rig_ready
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

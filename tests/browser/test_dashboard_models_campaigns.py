@@ -15,9 +15,8 @@ from urllib.parse import urlsplit
 import pytest
 from playwright.async_api import Browser, Page, Route
 
+from support.browser import DOCS_IMG, REPO, Console, open_dashboard, rest
 from support.daemon import DaemonProcess
-
-from .conftest import DOCS_IMG, REPO, Console, open_dashboard, rest
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -7,9 +7,8 @@ from pathlib import Path
 import pytest
 from playwright.async_api import Browser
 
+from support.browser import free_port, open_dashboard, rig_ready
 from support.daemon import running_daemon, wait_until
-
-from .conftest import free_port, open_dashboard, rig_ready
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -9,10 +9,9 @@ import httpx
 import pytest
 from playwright.async_api import Browser
 
+from support.browser import open_dashboard
 from support.daemon import DaemonProcess, running_daemon, wait_until
 from support.recordings import write_recording
-
-from .conftest import open_dashboard
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

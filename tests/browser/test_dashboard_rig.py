@@ -11,9 +11,8 @@ from typing import Any
 import pytest
 from playwright.async_api import Browser, Page
 
+from support.browser import Console, open_dashboard, rest, status
 from support.daemon import DaemonProcess
-
-from .conftest import Console, open_dashboard, rest, status
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -20,9 +20,8 @@ import pytest
 from playwright.async_api import Browser, Page, Request
 
 from cdmsense.config import Settings
+from support.browser import REPO, open_dashboard, rest, rig_ready, status
 from support.daemon import DaemonProcess, running_daemon, wait_until
-
-from .conftest import REPO, open_dashboard, rest, rig_ready, status
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

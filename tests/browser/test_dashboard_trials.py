@@ -8,9 +8,8 @@ from pathlib import Path
 import pytest
 from playwright.async_api import Browser, Page
 
+from support.browser import DOCS_IMG, open_dashboard, rest
 from support.daemon import DaemonProcess
-
-from .conftest import DOCS_IMG, open_dashboard, rest
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -10,7 +10,7 @@ import httpx
 import pytest
 from playwright.async_api import Browser, expect
 
-from browser.conftest import Console
+from support.browser import Console
 from support.daemon import DaemonProcess, wait_until
 from support.lab import start_hub, start_rig
 from support.nats_server import NatsServer, running_nats

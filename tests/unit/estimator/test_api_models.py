@@ -11,9 +11,8 @@ import pytest
 from pydantic import SecretStr
 
 from cdmsense.config import Settings
+from support.onnx_models import ModelFactory
 from support.twin import running_app
-
-from .conftest import ModelFactory
 
 TOKEN = "models-test-token-0123456789"
 

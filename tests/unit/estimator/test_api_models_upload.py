@@ -16,9 +16,8 @@ from pydantic import SecretStr
 
 from cdmsense.api import models as models_api
 from cdmsense.config import Settings
+from support.onnx_models import ModelFactory, linear_onnx
 from support.twin import Daemon, running_app
-
-from .conftest import ModelFactory, linear_onnx
 
 TOKEN = "models-upload-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -11,8 +11,7 @@ import pytest
 from prometheus_client import CollectorRegistry, generate_latest
 
 from cdmsense.estimator import Estimator, ModelError, NoActiveModel, OnnxModel, UnknownModel
-
-from .conftest import ModelFactory, linear_onnx
+from support.onnx_models import ModelFactory, linear_onnx
 
 
 def test_model_predicts_through_the_session(make_model: ModelFactory) -> None:

@@ -14,9 +14,8 @@ from cdmsense.config import DEFAULT_SECTION_DEPTHS_MM
 from cdmsense.estimator import Estimator
 from cdmsense.estimator.intervals import INTERVALS_FORMAT, radii_of
 from cdmsense.shape import ShapeStream
+from support.onnx_models import ModelFactory
 from support.shape_doubles import MM_PER_COUNT, FakeRig, sample
-
-from .conftest import ModelFactory
 
 RADII = [0.2, 0.4, 0.8, 1.6, 3.2]
 
