@@ -34,6 +34,7 @@ from cdmsense.estimator.sidecar import ModelError
 from cdmsense.training.dataset import (
     Dataset,
     DatasetError,
+    NoCompleteRow,
     Trial,
     Variant,
     inputs_of,
@@ -81,12 +82,11 @@ def calibration_trial(data: Path, trial_name: str | None) -> tuple[Dataset, Tria
     """The one trial to calibrate on: the file's only trial, or ``trial_name`` of an archive."""
     try:
         dataset = load_dataset(data)
+    except NoCompleteRow as exc:
+        raise AdaptError(f"{exc}: adapt needs a calibration trial recorded with the camera "
+                         "(its joints x1..y5 are the ground truth)") from None
     except DatasetError as exc:
-        text = str(exc)
-        if "no row with all" in text:
-            raise AdaptError(f"{text}: adapt needs a calibration trial recorded with the camera "
-                             "(its joints x1..y5 are the ground truth)") from None
-        raise AdaptError(text) from None
+        raise AdaptError(str(exc)) from None
     trials = dataset.trials
     if trial_name is not None:
         matches = [t for t in trials if t.name == trial_name or Path(t.source).name ==

@@ -60,6 +60,11 @@ class DatasetError(ValueError):
     """A file that cannot be read as training data; the message names the file (and column)."""
 
 
+class NoCompleteRow(DatasetError):
+    """A file none of whose rows has every column training needs (a trial without the camera
+    has no joints x1..y5, say): callers tell it apart by its type, not by its message."""
+
+
 @dataclass(frozen=True, slots=True)
 class Trial:
     """One CSV: the rows of one trial at one section."""
@@ -496,7 +501,7 @@ def parse_trial_csv(data: bytes, where: str, name: str, section: int | None,
         if "depth_mm" in col and (cell := cells[col["depth_mm"]].strip()):
             depth_cells.add(cell)
     if not inputs:
-        raise DatasetError(f"{where}: no row with all of {', '.join(need)} filled in")
+        raise NoCompleteRow(f"{where}: no row with all of {', '.join(need)} filled in")
     x = np.asarray(inputs, dtype=np.float64)
     own_depth = _trial_depth(depth_cells, where)
     source: SectionSource
