@@ -131,10 +131,17 @@ def test_a_depth_and_scan_recording_exports_and_replays(tmp_path: Path) -> None:
         (trial,) = replayed()
         again = client.get(f"/api/trials/{trial['id']}/rows").json()["rows"]
         shape = client.get("/api/shape").json()["latest"]
-        # A recording cannot move: no scan on a replay (a clear 409, not a 500).
+        # A recording cannot move: no scan, trial or campaign on a replay (a clear 409 at
+        # once, not a trial that runs for ever waiting for its bend).
         refused = client.post("/api/scan/start", json={}, headers=daemon.auth)
+        no_trial = client.post("/api/trials", json={"section": 2}, headers=daemon.auth)
+        no_campaign = client.post("/api/campaigns", json={"sections": [1]}, headers=daemon.auth)
+        labels = [t["label"] for t in client.get("/api/trials").json()]
     assert trial["section"] == 3 and trial["spec"]["depth_mm"] == DEPTH_MM
     assert shape is not None and shape["joints"]  # the depth model answers on the replay
     assert refused.status_code == 409 and "slide" in refused.text
+    assert no_trial.status_code == no_campaign.status_code == 409, (no_trial.text,
+                                                                    no_campaign.text)
+    assert "cannot move" in no_trial.text and labels == [trial["label"]]
     assert [{k: v for k, v in g.items() if k != "trial_id"} for g in again] == [
         {k: v for k, v in w.items() if k != "trial_id"} for w in rows]

@@ -10,7 +10,7 @@ from fastapi.responses import FileResponse
 
 from cdmsense.api.deps import ServicesDep, TokenDep
 from cdmsense.api.state import ApiStateDep
-from cdmsense.api.trials import LabelQuery, OrderQuery, StatesQuery, TagQuery
+from cdmsense.api.trials import LabelQuery, OrderQuery, StatesQuery, TagQuery, refuse_on_replay
 from cdmsense.estop import EStopLatched
 from cdmsense.trials import (
     CampaignSpec,
@@ -46,6 +46,7 @@ def router() -> APIRouter:
     async def create(services: ServicesDep,
                      body: Annotated[CampaignSpec | None, Body()] = None) -> CampaignView:
         """Queue a campaign; without a body, the paper's dataset (15 trials, both directions)."""
+        refuse_on_replay(services)
         manager = services.trials
         try:
             record = manager.submit_campaign(body or CampaignSpec())

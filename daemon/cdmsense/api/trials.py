@@ -11,6 +11,7 @@ from fastapi.responses import Response
 
 from cdmsense.api.deps import ServicesDep, TokenDep
 from cdmsense.estop import EStopLatched
+from cdmsense.service import Services
 from cdmsense.store import Layout, read_rows, to_csv
 from cdmsense.store.export import spec_depth_mm
 from cdmsense.trials import (
@@ -40,6 +41,15 @@ TRIAL_ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
+def refuse_on_replay(services: Services) -> None:
+    """A replayed recording cannot move: a trial (or campaign) on it would never get its bend,
+    so it is refused at once (409) instead of running for ever."""
+    if services.replay is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, "this daemon replays a recording "
+                            f"({services.replay.path.name}): a recording cannot move, so it "
+                            "runs no trials; its recorded trials are rebuilt by themselves")
+
+
 def trial_call_error(exc: UnknownTrial | InvalidTransition) -> HTTPException:
     if isinstance(exc, UnknownTrial):
         return HTTPException(status.HTTP_404_NOT_FOUND, str(exc).strip("'\""))
@@ -62,6 +72,7 @@ def router() -> APIRouter:
     @api.post("", status_code=status.HTTP_201_CREATED, dependencies=[TokenDep])
     async def create(body: TrialSpec, services: ServicesDep) -> TrialView:
         """Create a trial and queue it behind any queued before it (201 with id and state)."""
+        refuse_on_replay(services)
         manager = services.trials
         try:
             record = manager.submit(body)
