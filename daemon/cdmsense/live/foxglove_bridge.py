@@ -24,6 +24,7 @@ from typing import Any
 
 import cv2
 
+from cdmsense.bus import Hub
 from cdmsense.config import is_loopback
 from cdmsense.recording import scene
 from cdmsense.recording import topics as tp
@@ -53,7 +54,7 @@ class _Stop:
 class FoxgloveBridge:
     """Run :meth:`run` under the supervisor; ``port`` is the bound port once started."""
 
-    def __init__(self, shape: ShapeSinks, hub: Any, *, host: str = "127.0.0.1", port: int = 8765,
+    def __init__(self, shape: ShapeSinks, hub: Hub, *, host: str = "127.0.0.1", port: int = 8765,
                  allow_remote: bool = False, camera: FrameTap | None = None,
                  camera_fps: float = 10.0, scene_hz: float = 30.0, jpeg_quality: int = 80,
                  queue_size: int = 256) -> None:
