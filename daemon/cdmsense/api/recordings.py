@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import pathlib
-from typing import Annotated, Literal
+from collections.abc import AsyncIterator
+from typing import IO, Annotated, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, status
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from cdmsense.api.deps import ServicesDep, TokenDep
@@ -72,6 +74,30 @@ def _recording_of(services: Services, trial_id: int) -> pathlib.Path:
     return path
 
 
+SNAPSHOT_READ_BYTES = 256 * 1024
+
+
+def _open_snapshot(path: pathlib.Path) -> tuple[IO[bytes], int]:
+    """The file and its size now: a running trial's file grows while it is sent, so the
+    download is the bytes it had when asked for (its whole chunks read back), never more than
+    the Content-Length it was announced with."""
+    f = path.open("rb")
+    return f, os.fstat(f.fileno()).st_size
+
+
+async def _snapshot_body(f: IO[bytes], size: int) -> AsyncIterator[bytes]:
+    try:
+        left = size
+        while left > 0:
+            chunk = await asyncio.to_thread(f.read, min(SNAPSHOT_READ_BYTES, left))
+            if not chunk:  # cannot shrink (it is only appended to, or replaced whole)
+                break
+            left -= len(chunk)
+            yield chunk
+    finally:
+        f.close()
+
+
 def _parquet(services: Services, trial_id: int, table: str) -> bytes:
     conn = services.store.reader()
     try:
@@ -90,16 +116,24 @@ def _parquet(services: Services, trial_id: int, table: str) -> bytes:
 def router() -> APIRouter:
     api = APIRouter(tags=["recordings"])
 
-    @api.get("/api/trials/{trial_id}/mcap", response_class=FileResponse,
+    @api.get("/api/trials/{trial_id}/mcap", response_class=StreamingResponse,
              responses={200: {"content": {"application/octet-stream": {}},
                               "description": "the MCAP file"},
                         404: {"description": "no such trial, or it has no recording"}})
-    async def trial_mcap(trial_id: TrialId, services: ServicesDep) -> FileResponse:
+    async def trial_mcap(trial_id: TrialId, services: ServicesDep) -> StreamingResponse:
         """The trial's MCAP recording (samples, estimates, events, camera frames). While the
-        trial runs the file is still being written: it reads up to its last whole chunk."""
+        trial runs the file is still being written: the download is the file as it was when
+        asked for, which reads up to its last whole chunk."""
         path = _recording_of(services, trial_id)
-        return FileResponse(path, media_type="application/octet-stream",
-                            filename=path.name)
+        try:
+            f, size = await asyncio.to_thread(_open_snapshot, path)
+        except FileNotFoundError:
+            raise HTTPException(status.HTTP_404_NOT_FOUND,
+                                f"trial {trial_id} has no recording") from None
+        return StreamingResponse(
+            _snapshot_body(f, size), media_type="application/octet-stream",
+            headers={"Content-Length": str(size),
+                     "Content-Disposition": f'attachment; filename="{path.name}"'})
 
     @api.get("/api/trials/{trial_id}/parquet", response_class=Response,
              responses={200: {"content": {PARQUET_TYPE: {}}, "description": "one table"},
