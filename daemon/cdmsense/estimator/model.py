@@ -34,6 +34,24 @@ def session_options(threads: int) -> Any:
     return opts
 
 
+def checked_session(path: Path, sidecar: Sidecar, threads: int) -> Any:
+    """The ONNX Runtime session of the model file ``path``; :class:`ModelError` when the file is
+    not the one ``sidecar`` describes (sha256) or ONNX Runtime cannot load it. Shared by the
+    stateless and the history models, which check their inputs and outputs themselves."""
+    data = path.read_bytes()
+    want = sidecar.raw.get("onnx_sha256")
+    got = hashlib.sha256(data).hexdigest()
+    if want is not None and want != got:
+        raise ModelError(f"{path.name}: the ONNX file is not the one its sidecar "
+                         f"describes (sha256 {got[:12]}…, the sidecar says {str(want)[:12]}…)")
+    try:
+        return ort.InferenceSession(data, session_options(threads),
+                                    providers=["CPUExecutionProvider"])
+    except Exception as exc:  # ORT raises its own Fail/InvalidProtobuf/... types
+        raise ModelError(f"{path.name}: ONNX Runtime cannot load it: "
+                         f"{type(exc).__name__}: {str(exc).strip()[:300]}") from exc
+
+
 class OnnxModel:
     """A checked, ready session: :meth:`predict_one` for the stream, :meth:`predict` for batches."""
 
@@ -42,18 +60,7 @@ class OnnxModel:
         if not self.path.is_file():
             raise ModelError(f"{self.path}: no such model file")
         self.sidecar: Sidecar = load_sidecar(self.path)
-        data = self.path.read_bytes()
-        want = self.sidecar.raw.get("onnx_sha256")
-        got = hashlib.sha256(data).hexdigest()
-        if want is not None and want != got:
-            raise ModelError(f"{self.path.name}: the ONNX file is not the one its sidecar "
-                             f"describes (sha256 {got[:12]}…, the sidecar says {str(want)[:12]}…)")
-        try:
-            self._session = ort.InferenceSession(data, session_options(threads),
-                                                 providers=["CPUExecutionProvider"])
-        except Exception as exc:  # ORT raises its own Fail/InvalidProtobuf/... types
-            raise ModelError(f"{self.path.name}: ONNX Runtime cannot load it: "
-                             f"{type(exc).__name__}: {str(exc).strip()[:300]}") from exc
+        self._session = checked_session(self.path, self.sidecar, threads)
         self._check_io()
         self.threads = threads
         self._input = self.sidecar.input_name

@@ -19,7 +19,6 @@ changes nothing, while a reset forgets the direction of motion the model needs.
 
 from __future__ import annotations
 
-import hashlib
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cdmsense.estimator.model import OnnxModel, session_options
+from cdmsense.estimator.model import OnnxModel, checked_session
 from cdmsense.estimator.sidecar import ModelError, Sidecar, load_sidecar
 
 STATE_IN = "state_in"
@@ -60,25 +59,12 @@ class HistoryOnnxModel:
     """A checked stateful session: :meth:`predict_one` feeds one sample and keeps the state."""
 
     def __init__(self, path: Path, *, threads: int = 1) -> None:
-        import onnxruntime as ort
-
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"{self.path}: no such model file")
         self.sidecar: Sidecar = load_sidecar(self.path)
         self.width = state_width(self.sidecar)
-        data = self.path.read_bytes()
-        want = self.sidecar.raw.get("onnx_sha256")
-        got = hashlib.sha256(data).hexdigest()
-        if want is not None and want != got:
-            raise ModelError(f"{self.path.name}: the ONNX file is not the one its sidecar "
-                             f"describes (sha256 {got[:12]}…, the sidecar says {str(want)[:12]}…)")
-        try:
-            self._session = ort.InferenceSession(data, session_options(threads),
-                                                 providers=["CPUExecutionProvider"])
-        except Exception as exc:  # ORT raises its own Fail/InvalidProtobuf/... types
-            raise ModelError(f"{self.path.name}: ONNX Runtime cannot load it: "
-                             f"{type(exc).__name__}: {str(exc).strip()[:300]}") from exc
+        self._session = checked_session(self.path, self.sidecar, threads)
         self.threads = threads
         self._check_io()
         self._input = self.sidecar.input_name
