@@ -56,7 +56,7 @@ def form(onnx: bytes, sidecar: bytes, filename: str = "mine.onnx", **extra: Any)
 
 
 async def test_a_user_model_is_used_over_the_shipped_one_of_the_same_name(
-        settings: Settings, make_model: ModelFactory) -> None:
+        settings: Settings, make_model: ModelFactory, caplog: pytest.LogCaptureFixture) -> None:
     # The README's "cp fast.onnx fast.json <data dir>/models/": the daemon runs the user's,
     # at start-up (so also after a restart), and the listing says what it shadows.
     make_model("fast", folder=settings.models_dir, scale=1.0)
@@ -71,6 +71,11 @@ async def test_a_user_model_is_used_over_the_shipped_one_of_the_same_name(
         fast = next(m for m in body["models"] if m["name"] == "fast")
         assert fast["path"] == str(settings.data_dir / "models" / "fast.onnx")
         assert fast["shadows"] == [str(settings.models_dir / "fast.onnx")]
+        # The README: "the log says so once, at WARNING" (not at every listing).
+        await d.client.get("/api/models")
+        said = [r for r in caplog.records if "using" in r.getMessage()
+                and "fast" in r.getMessage() and "over" in r.getMessage()]
+        assert [r.levelname for r in said] == ["WARNING"], [r.getMessage() for r in said]
 
 
 async def test_upload_installs_checks_and_activates(daemon: Daemon, settings: Settings,
