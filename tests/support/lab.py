@@ -26,14 +26,20 @@ TINY = {"label": "tiny", "sections": [1], "repeats": 1, "direction": "positive",
 LONGER = {**TINY, "label": "longer", "max_steps": 100}
 
 
+# A lab test starts several daemons at once on a shared 2-core machine: under a load of 15
+# or more one has taken over 30 s to print its URL (nothing was wrong but the wait).
+RIG_STARTUP_TIMEOUT_S = 90.0
+
+
 def start_rig(data_dir: Path, nats_url: str, rig_id: str, *extra: str,
               env: dict[str, str] | None = None) -> DaemonProcess:
     return start_daemon(data_dir, "--rig", "sim", "--nats", nats_url, "--rig-id", rig_id,
-                        "--nats-heartbeat-s", "0.5", *extra, env=env)
+                        "--nats-heartbeat-s", "0.5", *extra, env=env,
+                        startup_timeout_s=RIG_STARTUP_TIMEOUT_S)
 
 
 def start_hub(data_dir: Path, nats_url: str, *extra: str, env: dict[str, str] | None = None,
-              startup_timeout_s: float = 30.0) -> DaemonProcess:
+              startup_timeout_s: float = RIG_STARTUP_TIMEOUT_S) -> DaemonProcess:
     """``cdmsense hub --port 0`` as a user starts it; the returned object's ``token`` is the
     hub's."""
     full_env = {k: v for k, v in os.environ.items() if not k.startswith("CDMSENSE_")}

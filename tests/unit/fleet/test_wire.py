@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import given
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cdmsense.fleet.wire import (
@@ -21,6 +21,10 @@ rig_ids = st.from_regex(r"\A[A-Za-z0-9_-]{1,64}\Z")
 topics = st.lists(st.from_regex(r"\A[a-z0-9_-]{1,12}\Z"), min_size=1, max_size=3).map(".".join)
 
 
+# Generating from regexes is slow on a loaded machine (the health check failed there once
+# with 1 example in 7.8 s); the property itself is cheap and unchanged.
+@settings(suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+          deadline=None)
 @given(rig_ids, topics)
 def test_an_events_subject_splits_back_into_its_rig_and_topic(rig: str, topic: str) -> None:
     subject = events_subject(rig, topic)
