@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +36,12 @@ async def _beat(url: str, creds: Path, rig: str) -> dict[str, Any] | None:
 
 def beat(url: str, creds: Path, rig: str) -> dict[str, Any] | None:
     return asyncio.run(_beat(url, creds, rig))
+
+
+def pull(url: str, creds: Path, out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "cdmsense.cli", "pull", "--nats", url,
+                           "--nats-creds", str(creds), "--out", str(out), "--rig", "rig-jwt",
+                           *extra], capture_output=True, text=True, timeout=120)
 
 
 def test_a_creds_file_logs_the_rig_and_the_hub_in_and_a_foreign_one_is_refused(
@@ -76,6 +84,20 @@ def test_a_creds_file_logs_the_rig_and_the_hub_in_and_a_foreign_one_is_refused(
                     own = rest.get(f"/api/campaigns/{campaign}/archive")
                     assert from_hub.status_code == own.status_code == 200
                     assert from_hub.content == own.content
+                    # `cdmsense pull` on its own creds fetches it for training, once.
+                    out = tmp_path / "pulled"
+                    first = pull(server.url, reader, out, "--csv")
+                    assert first.returncode == 0, first.stderr
+                    pulled = out / str(listed()[0]["name"])
+                    assert pulled.read_bytes() == own.content
+                    assert "1 archives, 1 fetched" in first.stderr, first.stderr
+                    again = pull(server.url, reader, out, "--csv")
+                    assert again.returncode == 0 and "1 archives, 0 fetched" in again.stderr
+                    # Its trial's full-layout CSV, named across the lab (the rig runs without
+                    # a camera here, so the rows have no labels to train on: rows only).
+                    (csv,) = (out / "csv").glob("*.csv")
+                    assert csv.name.startswith("rig-jwt_campaign")
+                    assert len(csv.read_text().splitlines()) == 1 + 5
             # The stranger runs on without the lab, says once why, and never gets in.
             assert wait_until(lambda: "unreachable" in stranger.log_text(), 20, 0.2)
             with stranger.client() as rest:
