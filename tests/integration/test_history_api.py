@@ -35,9 +35,11 @@ async def run_trial(client: httpx.AsyncClient, section: int, label: str) -> int:
                                                     **SMALL}, headers=AUTH)
     assert answer.status_code == 201, answer.text
     trial_id: int = answer.json()["id"]
-    async with asyncio.timeout(60):
+    # The poll shares the loop with the in-process twin: every 0.2 s, not 50 times a second,
+    # and with room for a loaded machine (one trial once took over 60 s at a load of 15).
+    async with asyncio.timeout(240):
         while (await client.get(f"/api/trials/{trial_id}")).json()["state"] != "completed":
-            await asyncio.sleep(0.02)
+            await asyncio.sleep(0.2)
     return trial_id
 
 
