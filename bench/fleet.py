@@ -206,8 +206,10 @@ async def one_process(events_n: int) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--rigs", type=int, default=10)
-    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--rigs", type=int, default=10,
+                        help="daemons on the twin, each running a campaign (default: 10)")
+    parser.add_argument("--seconds", type=float, default=30.0,
+                        help="length of each phase (baseline, then fleet), s (default: 30)")
     parser.add_argument("--report", type=Path, help="write the report JSON here")
     parser.add_argument("--table", type=Path, help="print the docs table of this report")
     parser.add_argument("--one-process", type=int, metavar="EVENTS",
