@@ -97,9 +97,13 @@ async def test_missing_ones_are_404_and_bad_filters_422(client: httpx.AsyncClien
 
 
 async def test_campaign_notes_tags_events_and_filters(client: httpx.AsyncClient) -> None:
-    body = {"label": "night run", "sections": [1], "repeats": 1, **SMALL}
+    body = {"label": "night run", "sections": [1], "repeats": 1, "notes": "from the form",
+            **SMALL}
     created = (await client.post("/api/campaigns", json=body, headers=AUTH)).json()
     url = f"/api/campaigns/{created['id']}"
+    # The notes typed in the campaign form are the campaign's notes in the history.
+    assert created["notes"] == "from the form"
+    assert (await client.get(url)).json()["notes"] == "from the form"
     answer = await client.patch(url, json={"tags": ["night"], "notes": "lights off"},
                                 headers=AUTH)
     assert answer.status_code == 200 and answer.json()["notes"] == "lights off"

@@ -442,12 +442,15 @@ class Store:
 
     def create_campaign(self, spec: dict[str, Any], *, label: str,
                         identity: dict[str, Any] | None = None) -> CampaignRecord:
+        # The notes typed with the spec (the campaign form's) are the campaign's first notes:
+        # the history shows and edits them (the spec keeps its own copy, as it was sent).
+        notes = spec.get("notes")
         with self._tx() as conn:
             cur = conn.execute(
-                "INSERT INTO campaigns (state, label, spec_json, identity_json, created_at) "
-                "VALUES ('queued', ?, ?, ?, ?)",
+                "INSERT INTO campaigns (state, label, spec_json, identity_json, created_at, "
+                "notes) VALUES ('queued', ?, ?, ?, ?, ?)",
                 (label, json.dumps(spec), None if identity is None else json.dumps(identity),
-                 time.time()),
+                 time.time(), notes if isinstance(notes, str) else ""),
             )
             campaign_id = cur.lastrowid
             _insert_event(conn, EVENT_CREATED, _state_detail("queued", label and f"“{label}”"),
