@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
 import zipfile
 from collections.abc import Iterator
@@ -204,6 +205,39 @@ def test_events_reach_the_stream_once_each_in_order(lab: Lab) -> None:
         stats = hub.get("/api/stats").json()
         assert stats["events"] >= len(events) - 5
         assert stats["event_latency_ms"]["p99"] is not None
+
+
+async def _shape_frames(url: str, rig: str, seconds: float) -> list[dict[str, object]]:
+    import asyncio
+
+    import nats
+
+    nc = await nats.connect(url)
+    frames: list[dict[str, object]] = []
+    try:
+        sub = await nc.subscribe(f"cdm.{rig}.shape")
+        deadline = asyncio.get_running_loop().time() + seconds
+        while (left := deadline - asyncio.get_running_loop().time()) > 0:
+            try:
+                msg = await sub.next_msg(timeout=left)
+            except Exception:  # nats' TimeoutError: the window is over
+                break
+            frames.append(json.loads(msg.data))
+        return frames
+    finally:
+        await nc.close()
+
+
+def test_the_shape_reaches_the_lab_at_the_reduced_rate(lab: Lab) -> None:
+    import asyncio
+
+    # The rigs sample at 20 Hz; the feed sends the newest frame at --nats-shape-hz (2 Hz by
+    # default): a 4 s window holds a few frames, not the 80 a full-rate feed would send.
+    frames = asyncio.run(_shape_frames(lab.nats.url, "rig-a", 4.0))
+    assert 2 <= len(frames) <= 2 * 4 + 2, len(frames)
+    assert all(f["type"] == "shape" and "joints" in f and "sample" in f for f in frames)
+    seqs = [int(str(f["seq"])) for f in frames]
+    assert seqs == sorted(seqs) and min(b - a for a, b in itertools.pairwise(seqs)) >= 2, seqs
 
 
 def test_a_rig_that_stops_cleanly_leaves_the_bucket_at_once(lab: Lab) -> None:
