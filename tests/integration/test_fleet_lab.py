@@ -3,7 +3,8 @@
 Three ``cdmsense serve --rig sim --nats … --rig-id …`` daemons and one ``cdmsense hub``, all
 real processes on real sockets. The hub sees them all; it starts a campaign on one and e-stops
 another; the campaign's archive lands in the object store and is byte for byte the rig's own
-download; every command answers as REST answers it, errors included.
+download; a stand-alone trial's archive holds its REST CSVs byte for byte; the shape comes at
+the reduced rate; every command answers as REST answers it, errors included.
 """
 
 from __future__ import annotations
@@ -205,6 +206,38 @@ def test_events_reach_the_stream_once_each_in_order(lab: Lab) -> None:
         stats = hub.get("/api/stats").json()
         assert stats["events"] >= len(events) - 5
         assert stats["event_latency_ms"]["p99"] is not None
+
+
+def test_a_stand_alone_trial_lands_in_the_object_store_as_its_rest_csvs(lab: Lab) -> None:
+    spec = {k: v for k, v in TINY.items() if k not in ("sections", "repeats")}
+    with lab.hub_client() as hub, lab.rest("rig-a") as rest:
+        created = rest.post("/api/trials", json={**spec, "section": 2}, headers=lab.rigs[
+            "rig-a"].auth)
+        assert created.status_code == 201, created.text
+        tid = created.json()["id"]
+        assert wait_until(lambda: rest.get(f"/api/trials/{tid}").json()["state"]
+                          == "completed", 60, 0.2)
+
+        def listed() -> list[dict[str, object]]:
+            return [a for a in hub.get("/api/archives").json()
+                    if a["rig"] == "rig-a" and a["kind"] == "trial" and a["id"] == tid]
+
+        assert wait_until(lambda: len(listed()) == 1, 30, 0.2), hub.get("/api/archives").text
+        name = str(listed()[0]["name"])
+        assert name.startswith(f"rig-a/trial-{tid:06d}-")
+        blob = hub.get(f"/api/archives/{name}")
+        assert blob.status_code == 200 and blob.content == object_bytes(lab.nats.url, name)
+        with zipfile.ZipFile(io.BytesIO(blob.content)) as zf:
+            manifest = json.loads(zf.read("manifest.json"))
+            assert manifest["format"] == "cdmsense-trial-archive/1"
+            (entry,) = manifest["trials"]
+            assert entry["id"] == tid and entry["state"] == "completed" and entry["rows"] == 5
+            for path, digest in manifest["sha256"].items():
+                assert hashlib.sha256(zf.read(path)).hexdigest() == digest
+            # Its CSVs are the rig's own downloads, byte for byte.
+            for layout in ("paper", "full"):
+                own = rest.get(f"/api/trials/{tid}/csv", params={"layout": layout})
+                assert zf.read(entry["files"][layout]["path"]) == own.content, layout
 
 
 async def _shape_frames(url: str, rig: str, seconds: float) -> list[dict[str, object]]:
