@@ -1,5 +1,6 @@
 """TLS when the URL says ``tls://``, and an nkey login: a real nats-server with a certificate
-from a CA made here, and a daemon that must verify it."""
+from a CA made here, and a daemon that must verify it; mutual TLS (``--nats-cert``/
+``--nats-key``) against a server that verifies its clients."""
 
 from __future__ import annotations
 
@@ -88,3 +89,57 @@ def test_a_tls_server_is_verified_and_an_nkey_logs_in(tmp_path: Path) -> None:
         finally:
             good.stop()
             untrusted.stop()
+
+
+def make_client_cert(folder: Path, ca: Path) -> tuple[Path, Path]:
+    """A client certificate signed by the test CA (for a server with ``verify: true``)."""
+    key, csr, cert = folder / "client.key", folder / "client.csr", folder / "client.pem"
+    for args in (["req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=rig-mtls", "-keyout",
+                  str(key), "-out", str(csr)],
+                 ["x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey",
+                  str(folder / "ca.key"), "-CAcreateserial", "-days", "2", "-out", str(cert)]):
+        subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
+    return cert, key
+
+
+async def mtls_heartbeat_of(url: str, ca: Path, cert: Path, key: Path,
+                            rig: str) -> dict[str, object] | None:
+    import nats
+
+    context = ssl.create_default_context(cafile=str(ca))
+    context.load_cert_chain(str(cert), str(key))
+    nc = await nats.connect(url, tls=context, allow_reconnect=False)
+    try:
+        kv = await nc.jetstream().key_value("rigs")
+        return json.loads((await kv.get(rig)).value)  # type: ignore[no-any-return]
+    except Exception:
+        return None
+    finally:
+        await nc.close()
+
+
+def test_mutual_tls_a_client_certificate_gets_in_and_none_is_refused(tmp_path: Path) -> None:
+    ca, server_cert, server_key = make_ca_and_server_cert(tmp_path)
+    cert, key = make_client_cert(tmp_path, ca)
+    config = (f"tls {{ cert_file: {str(server_cert)!r}, key_file: {str(server_key)!r}, "
+              f"ca_file: {str(ca)!r}, verify: true }}\n")
+    with running_nats(tmp_path / "nats", authorization=config) as server:
+        url = server.url.replace("nats://", "tls://")
+        good = start_rig(tmp_path / "good", url, "rig-mtls", "--nats-ca", str(ca),
+                         "--nats-cert", str(cert), "--nats-key", str(key))
+        bare = start_rig(tmp_path / "bare", url, "rig-bare", "--nats-ca", str(ca))
+        try:
+            assert wait_until(lambda: asyncio.run(mtls_heartbeat_of(url, ca, cert, key,
+                                                                    "rig-mtls"))
+                              is not None, 30, 0.3), good.log_text()
+            # Without a client certificate the server refuses it: it runs on, says so once.
+            assert wait_until(lambda: "unreachable" in bare.log_text(), 20, 0.2), \
+                bare.log_text()
+            with bare.client() as rest:
+                assert rest.get("/api/health").status_code == 200
+            assert "NATS: connected" not in bare.log_text()
+            assert bare.log_text().count("unreachable") == 1
+            assert asyncio.run(mtls_heartbeat_of(url, ca, cert, key, "rig-bare")) is None
+        finally:
+            good.stop()
+            bare.stop()
