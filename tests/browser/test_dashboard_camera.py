@@ -26,14 +26,26 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
         yield d
 
 
+def move_a(daemon: DaemonProcess, target: int) -> None:
+    """Actuator A to ``target`` steps and wait. On a starved machine the twin's firmware
+    watchdog can stop a move (the host fell silent: 409 naming the watchdog, as it must);
+    that move is sent again, up to three times. Any other answer fails."""
+    for _ in range(3):
+        answer = rest(daemon, "POST", "/api/rig/move",
+                      json={"actuator": "A", "target": target, "wait": True})
+        if answer.status_code == 200:
+            return
+        assert answer.status_code == 409 and "watchdog" in answer.text, answer.text
+    raise AssertionError(f"the move to {target} steps was stopped by the watchdog 3 times")
+
+
 async def test_enlarge_the_camera_at_full_resolution_and_close_it(
         browser: Browser, daemon: DaemonProcess, tmp_path: Path) -> None:
     console = Console()
     page = await open_dashboard(browser, daemon, console,
                                 viewport={"width": 1600, "height": 1000})
     # Bend the CDM so the picture shows something worth enlarging.
-    assert rest(daemon, "POST", "/api/rig/move",
-                json={"actuator": "A", "target": 1000, "wait": True}).status_code == 200
+    move_a(daemon, 1000)
     await page.wait_for_function("document.querySelector('#camera-img').naturalWidth > 0",
                                  timeout=20000)
     await page.click("#camera-enlarge")
@@ -71,8 +83,7 @@ async def test_enlarge_the_camera_at_full_resolution_and_close_it(
     await dialog.wait_for(state="visible")
     await page.click("#camera-big-close")
     await dialog.wait_for(state="hidden")
-    assert rest(daemon, "POST", "/api/rig/move",
-                json={"actuator": "A", "target": 0, "wait": True}).status_code == 200
+    move_a(daemon, 0)
     assert console.errors == []
 
 
