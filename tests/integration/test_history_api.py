@@ -35,9 +35,11 @@ async def run_trial(client: httpx.AsyncClient, section: int, label: str) -> int:
                                                     **SMALL}, headers=AUTH)
     assert answer.status_code == 201, answer.text
     trial_id: int = answer.json()["id"]
-    async with asyncio.timeout(60):
+    # The poll shares the loop with the in-process twin: every 0.2 s, not 50 times a second,
+    # and with room for a loaded machine (one trial once took over 60 s at a load of 15).
+    async with asyncio.timeout(240):
         while (await client.get(f"/api/trials/{trial_id}")).json()["state"] != "completed":
-            await asyncio.sleep(0.02)
+            await asyncio.sleep(0.2)
     return trial_id
 
 
@@ -95,9 +97,13 @@ async def test_missing_ones_are_404_and_bad_filters_422(client: httpx.AsyncClien
 
 
 async def test_campaign_notes_tags_events_and_filters(client: httpx.AsyncClient) -> None:
-    body = {"label": "night run", "sections": [1], "repeats": 1, **SMALL}
+    body = {"label": "night run", "sections": [1], "repeats": 1, "notes": "from the form",
+            **SMALL}
     created = (await client.post("/api/campaigns", json=body, headers=AUTH)).json()
     url = f"/api/campaigns/{created['id']}"
+    # The notes typed in the campaign form are the campaign's notes in the history.
+    assert created["notes"] == "from the form"
+    assert (await client.get(url)).json()["notes"] == "from the form"
     answer = await client.patch(url, json={"tags": ["night"], "notes": "lights off"},
                                 headers=AUTH)
     assert answer.status_code == 200 and answer.json()["notes"] == "lights off"
