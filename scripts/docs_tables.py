@@ -305,6 +305,33 @@ def table_intervals_target() -> str:
     return "\n".join(lines)
 
 
+SCAN_INTERVALS = "docs/data/scan-intervals.json"
+
+
+def table_scan_intervals() -> str:
+    """Issue 15: the scan joints' 90 % intervals on fresh scan campaigns."""
+    from cdmsense.training.scan_intervals import markdown
+
+    return markdown(_load(SCAN_INTERVALS))
+
+
+def table_scan_intervals_target() -> str:
+    """The scan joints' rows of the intervals target (every row a scan shows)."""
+    report = _load(SCAN_INTERVALS)
+    lo, hi = report["target"]
+    lines = ["| target | scan set | fresh trials | wanted | got [95 % CI over trials] | |",
+             "|---|---|---|---|---|---|"]
+    for name, entry in report["sets"].items():
+        t = entry["every_shown_row"]["total"]
+        ci = t["ci95"]
+        got = f"{100 * t['coverage']:.1f} %" + (
+            f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else "")
+        lines.append(f"| 90 % intervals cover held-out scan joints | {name} | {t['n_trials']} "
+                     f"(every row a scan shows) | {100 * lo:.0f} … {100 * hi:.0f} % | {got} | "
+                     f"{_verdict(lo <= t['coverage'] <= hi)} |")
+    return "\n".join(lines)
+
+
 def table_twin_vs_paper() -> str:
     d = _load("docs/data/simulator.json")
     h = d["hysteresis_deg"]
@@ -403,6 +430,8 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),
     "intervals-target": table_intervals_target,
     "scan-fusion": table_scan_fusion,
+    "scan-intervals": table_scan_intervals,
+    "scan-intervals-target": table_scan_intervals_target,
 }
 
 

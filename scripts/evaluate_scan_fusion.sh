@@ -6,7 +6,8 @@
 # sweeping 1..86 mm and back at each), played on the twin's world (--direct). The shipped
 # reading model (models/scan-fusion.json, `make model`) fuses them; the shipped full-shape
 # network (models/full.onnx) is scored on the same rows; the report goes to
-# docs/data/scan-fusion.json and the docs' table is regenerated from it.
+# docs/data/scan-fusion.json and the docs' table is regenerated from it; the scan joints' 90 %
+# intervals are checked on the same trials (docs/data/scan-intervals.json).
 #
 # Environment: PYTHON (.venv/bin/python), SEED (92001), WORK (build/eval-scan), REUSE (0; 1 keeps
 # the campaigns already in WORK: --direct campaigns are byte-for-byte the same for a seed).
@@ -33,4 +34,9 @@ fi
     --set "obstacle=$WORK/obstacle/cdmsense-dataset-seed$SEED.zip" \
     --set "tip-load=$WORK/tip-load/cdmsense-dataset-seed$((SEED + 1)).zip" \
     --out docs/data/scan-fusion.json
+# The scan joints' 90 % intervals (calibrated by make model) on the same fresh campaigns.
+"$PYTHON" -m cdmsense.training.scan_intervals check --model models/scan-fusion.json \
+    --set "obstacle=$WORK/obstacle/cdmsense-dataset-seed$SEED.zip" \
+    --set "tip-load=$WORK/tip-load/cdmsense-dataset-seed$((SEED + 1)).zip" \
+    --out docs/data/scan-intervals.json
 "$PYTHON" scripts/docs_tables.py

@@ -15,10 +15,13 @@
 #    $DEPTH_REPEATS repeats, `--depths uniform`), with the larger campaign's trials added;
 #    all five joints from (R_L, R_R, E_L, E_R, depth_mm) (cdmsense.training.build_depth).
 # 5. The scan fusion's reading model (models/scan-fusion.json) from a scan campaign, seed
-#    $SEED+5.
+#    $SEED+5, and its scan joints' 90 % intervals (the filter's covariance times a per-joint
+#    scale) calibrated on held-out scan trials, seeds $SEED+7 (a block beside the body:
+#    S-shapes) and $SEED+8 (a tip load) (cdmsense.training.scan_intervals).
+# The depth model's intervals are calibrated on a single-sample campaign of its own, seed $SEED+6.
 # Step 2 also calibrates each shipped model's 90 % joint intervals on its held-out trials (into
 # its sidecar) and checks their coverage on a fresh campaign, seed $SEED+3, that no model trains
-# or calibrates on (models/intervals.json, .md). Each campaign has its own seed: SEED..SEED+5.
+# or calibrates on (models/intervals.json, .md). Each campaign has its own seed: SEED..SEED+8.
 #
 # Environment: PYTHON (default .venv/bin/python), SEED (0), REPEATS (9), WORK (build/models),
 # SWEEP (0), DEPTH_REPEATS (6). One torch thread on purpose: with other jobs on the 2 cores OpenMP spin-waits make
@@ -72,8 +75,13 @@ steps_3_to_5() {
         --depths uniform --repeats "$DEPTH_REPEATS"
     DEPTH_DATA="$WORK/depth-campaign/cdmsense-dataset-seed$((SEED + 4)).zip"
     if [ ! -e "$DEPTH_DATA" ]; then echo "make_models: no dataset $DEPTH_DATA was written" >&2; exit 1; fi
+    # Its 90 % intervals are calibrated on single samples, as the stream reads them: a campaign
+    # of its own at uniform depths, one sample per row, seed $SEED+6 (15 trials, ~20 s).
+    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/depth-calibration" \
+        --seed "$((SEED + 6))" --depths uniform --repeats 3 --samples-per-step 1
     "$PYTHON" -m cdmsense.training.build_depth --data "$DEPTH_DATA" --also "$DATA" --out models \
-        --seed "$SEED" --quiet
+        --seed "$SEED" --quiet \
+        --calibrate-on "$WORK/depth-calibration/cdmsense-dataset-seed$((SEED + 6)).zip"
 
     # 5. The scan fusion's reading model (issue 15): scan trials (bend held, racks sweeping) on the
     #    same twin, seed $SEED+5, 3 trials (~35 s), fitted by least squares (docs/training.md,
@@ -83,6 +91,17 @@ steps_3_to_5() {
         --out "$WORK/scan-campaign" --seed "$((SEED + 5))"
     "$PYTHON" -m cdmsense.cli scan-fusion fit --data \
         "$WORK/scan-campaign/cdmsense-dataset-seed$((SEED + 5)).zip" --out models/scan-fusion.json
+    # Its scan joints' 90 % intervals: held-out scan trials out of the family, 3 with a block
+    # beside the body (S-shapes, seed $SEED+7) and 3 with a tip load (seed $SEED+8).
+    echo "== scan intervals: held-out scan campaigns, seeds $((SEED + 7)) and $((SEED + 8))"
+    "$PYTHON" -m cdmsense.cli sim-dataset --direct --pattern scan --sections 3 --repeats 3 \
+        --out "$WORK/scan-calibration-obstacle" --seed "$((SEED + 7))" --obstacle 30,75,9.3
+    "$PYTHON" -m cdmsense.cli sim-dataset --direct --pattern scan --sections 3 --repeats 3 \
+        --out "$WORK/scan-calibration-tip-load" --seed "$((SEED + 8))" --tip-load 0,-0.4 \
+        --tip-load-sigma 0.15
+    "$PYTHON" -m cdmsense.training.scan_intervals calibrate --model models/scan-fusion.json \
+        --data "$WORK/scan-calibration-obstacle/cdmsense-dataset-seed$((SEED + 7)).zip" \
+        --data "$WORK/scan-calibration-tip-load/cdmsense-dataset-seed$((SEED + 8)).zip"
 }
 steps_3_to_5 > "$WORK/steps-3-5.log" 2>&1 &
 steps_pid=$!

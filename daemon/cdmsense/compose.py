@@ -106,7 +106,12 @@ def _rig_from_settings(settings: Settings) -> RigParts:
     from cdmsense.sim.params import TwinParams
     from cdmsense.sim.service import build_pty_twin
 
-    params = TwinParams.profile(settings.sim_profile, settings.sim_seed)
+    twin_overrides: dict[str, Any] = {}
+    if settings.sim_obstacle_mm is not None:
+        twin_overrides["obstacle_mm"] = tuple(settings.sim_obstacle_mm)
+    if settings.sim_watchdog_s is not None:
+        twin_overrides["watchdog_s"] = settings.sim_watchdog_s
+    params = TwinParams.profile(settings.sim_profile, settings.sim_seed, **twin_overrides)
     clock = MonotonicClock(scale=settings.sim_time_scale)
     twin = build_pty_twin(settings.data_dir / "sim-rig.tty", params, clock)
     twin.open()

@@ -66,6 +66,15 @@ class Settings(BaseSettings):
     sim_profile: Literal["realistic", "clean", "paper"] = Field(
         "realistic", description="the twin's profile for --rig sim (TwinParams.profile)")
     sim_time_scale: Annotated[float, Field(gt=0, le=1000)] = 1.0
+    sim_obstacle_mm: tuple[float, float, float] | None = Field(
+        None, description="the twin only: a rigid block beside the straight body, (x0, x1, "
+        "y_wall) mm in the tool frame, that the body may not cross: bent into it, the CDM "
+        "takes an S-shape (as sim-dataset --obstacle); env CDMSENSE_SIM_OBSTACLE_MM="
+        "'[30, 75, 9.3]'")
+    sim_watchdog_s: Annotated[float | None, Field(gt=0, le=3600)] = Field(
+        None, description="the twin only: its firmware's watchdog, s of twin time [the "
+        "profile's, 2 s]; an obstacle's contact solve can hold the twin for a second or more "
+        "per move on a loaded machine")
     log_level: str = "info"
     max_body_bytes: Annotated[int, Field(gt=0)] = 16 * 1024 * 1024
     max_model_upload_bytes: Annotated[int, Field(gt=0)] = Field(

@@ -244,6 +244,19 @@ class ReadingModel:
     var_rad2: dict[str, float]
     baseline_depth_mm: float = 1.5  # readings this shallow (or less) are a sweep's baseline
     trained_on: dict[str, object] = field(default_factory=dict)
+    # The scan joints' 90 % intervals (issue 15): joint k's radius is ``scale_k`` times the
+    # filter's SD of that joint (:meth:`CurvatureFilter.joint_sd_mm`), ``scale_k`` calibrated
+    # split-conformal on held-out scan trials (cdmsense.training.scan_intervals). None: no
+    # calibrated interval (an older reading model file).
+    intervals: dict[str, object] | None = None
+
+    def r90_scale(self) -> list[float] | None:
+        """The five per-joint factors from the filter's joint SD to a 90 % radius, or None."""
+        raw = (self.intervals or {}).get("scale")
+        if not isinstance(raw, list) or len(raw) != len(MARKER_ARCS_MM):
+            return None
+        out = [float(v) for v in raw]
+        return out if all(math.isfinite(v) and v > 0 for v in out) else None
 
     def own_bend(self, side: Side, own_rel: float, other_rel: float) -> float:
         w = np.asarray(self.weights[side], dtype=np.float64)
@@ -261,7 +274,8 @@ class ReadingModel:
         return cls(weights={k: [float(v) for v in w] for k, w in data["weights"].items()},
                    var_rad2={k: float(v) for k, v in data["var_rad2"].items()},
                    baseline_depth_mm=float(data["baseline_depth_mm"]),
-                   trained_on=dict(data.get("trained_on", {})))
+                   trained_on=dict(data.get("trained_on", {})),
+                   intervals=data.get("intervals"))
 
 
 class ScanFusion:
@@ -309,3 +323,11 @@ class ScanFusion:
 
     def joints_mm(self) -> FloatArray:
         return self.filter.joints_mm()
+
+    def r90_mm(self) -> FloatArray | None:
+        """Each joint's calibrated 90 % radius now (mm): the model's per-joint scale times the
+        filter's joint SD, propagated from the notch covariance; None without a calibration."""
+        scale = self.model.r90_scale()
+        if scale is None:
+            return None
+        return np.asarray(scale, dtype=np.float64) * self.filter.joint_sd_mm()

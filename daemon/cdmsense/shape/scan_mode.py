@@ -116,6 +116,7 @@ class ScanMode:
         self.depth_mm: float | None = None
         self.ended: str | None = None
         self._joints: np.ndarray | None = None
+        self._r90: np.ndarray | None = None
         self.updated_at_s: float | None = None
 
     # --- control --------------------------------------------------------------------------------
@@ -151,6 +152,7 @@ class ScanMode:
         self.sweeps_wanted = sweeps
         self.ended = None
         self.fusion.reset()
+        self._r90 = None
         self._task = asyncio.create_task(self._run(admission), name="scan-mode")
         return self.status()
 
@@ -205,6 +207,12 @@ class ScanMode:
         reading of this scan, or when no scan has run). The seam for 15b: a history-aware
         model may carry the shape between sweeps here instead of the last profile."""
         return self._joints
+
+    def r90_mm(self) -> np.ndarray | None:
+        """Each fused joint's calibrated 90 % radius ``(5,)`` mm, from the filter's covariance
+        (``ScanFusion.r90_mm``), as of :meth:`joints_mm`; None when the reading model has no
+        calibrated intervals."""
+        return self._r90
 
     # --- the sweeps -----------------------------------------------------------------------------
 
@@ -261,6 +269,9 @@ class ScanMode:
         joints = self.fusion.joints_mm()
         if np.all(np.isfinite(joints)):
             self._joints = joints
+            # The joints' SDs: 26 small Jacobian columns of numpy, well under a millisecond.
+            r90 = self.fusion.r90_mm()
+            self._r90 = r90 if r90 is not None and np.all(np.isfinite(r90)) else None
             self.updated_at_s = self.clock()
         self.stops_done += 1
 

@@ -248,8 +248,14 @@ class ShapeStream:
         if joints is None or at is None:
             return
         arcs = dict(zip(range(1, 6), self.section_depths_mm, strict=False))
+        # The fused joints' 90 % radii (the filter's covariance, calibrated), when it has them.
+        radii = getattr(scan, "r90_mm", None)
+        r90 = radii() if callable(radii) else None
+        r90_mm = (None if r90 is None else
+                  {n + 1: float(r) for n, r in enumerate(np.asarray(r90).reshape(-1)[:5])})
         self.board.update("scan", {n + 1: (float(x), float(y)) for n, (x, y) in
-                                   enumerate(np.asarray(joints).reshape(-1, 2)[:5])}, at, arcs)
+                                   enumerate(np.asarray(joints).reshape(-1, 2)[:5])}, at, arcs,
+                          r90_mm)
 
     @staticmethod
     def _with_scan(frame: ShapeFrame, scan: ScanFeed) -> ShapeFrame:

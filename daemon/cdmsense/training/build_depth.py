@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from cdmsense.training.calibration_campaign import calibrate_on_campaign
 from cdmsense.training.dataset import Dataset, load_dataset
 from cdmsense.training.intervals import calibrate_model
 from cdmsense.training.train import VARIANT_DEFAULTS, TrainConfig, train_model
@@ -44,7 +45,8 @@ def merged(primary: Dataset, extra: Dataset | None) -> Dataset:
 
 
 def build_depth(data_path: Path, out: Path, *, also: Path | None = None, seed: int = 0,
-                progress: bool = True, without_depth: bool = False) -> Path:
+                progress: bool = True, without_depth: bool = False,
+                calibrate_on: Path | None = None) -> Path:
     """Train and write ``depth`` (``without_depth``: the ablation, the same recipe and data
     with the four readings alone, ``depth.no-depth``)."""
     t0 = time.perf_counter()
@@ -53,7 +55,11 @@ def build_depth(data_path: Path, out: Path, *, also: Path | None = None, seed: i
     if without_depth:
         config = dataclasses.replace(config, variant="full", name="depth.no-depth")
     result = train_model(data, out, config, progress=progress, report=not without_depth)
-    if not without_depth:
+    if not without_depth and calibrate_on is not None:
+        # Its 90 % intervals on single samples, as the stream reads: a calibration campaign
+        # of its own at uniform depths (training.calibration_campaign).
+        calibrate_on_campaign(result.onnx_path, data, load_dataset(calibrate_on))
+    elif not without_depth:
         # Its 90 % intervals, on its own held-out trials of both campaigns (training.intervals).
         calibrate_model(result.onnx_path, data)
     m = result.sidecar["metrics"]["test"]
@@ -72,6 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--without-depth", action="store_true",
                         help="the ablation: the same recipe and data without the depth input")
+    parser.add_argument("--calibrate-on", type=Path,
+                        help="calibrate the 90 %% intervals on this campaign of single samples "
+                             "(sim-dataset --depths uniform --samples-per-step 1, a seed of its "
+                             "own) instead of the held-out trials of --data")
     args = parser.parse_args(argv)
     try:
         import torch  # noqa: F401
@@ -81,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         print(TRAIN_EXTRA_HINT, file=sys.stderr)
         return 2
     build_depth(args.data, args.out, also=args.also, seed=args.seed, progress=not args.quiet,
-                without_depth=args.without_depth)
+                without_depth=args.without_depth, calibrate_on=args.calibrate_on)
     return 0
 
 
