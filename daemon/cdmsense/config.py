@@ -134,6 +134,15 @@ class Settings(BaseSettings):
             raise ValueError("log_level must be one of critical, error, warning, info, debug")
         return value.lower()
 
+    @field_validator("sim_obstacle_mm")
+    @classmethod
+    def _obstacle(cls, value: tuple[float, float, float] | None
+                  ) -> tuple[float, float, float] | None:
+        if value is not None and (not value[0] < value[1] or value[2] == 0):
+            raise ValueError("sim_obstacle_mm is (x0, x1, y_wall) mm with x0 < x1 and a wall "
+                             "off the axis (y_wall != 0)")
+        return value
+
     @property
     def loopback_only(self) -> bool:
         return is_loopback(self.host)

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from cdmsense.training.calibration_campaign import calibrate_on_campaign
+from cdmsense.training.calibration_campaign import DEPTH_CONFIDENCE, calibrate_on_campaign
 from cdmsense.training.dataset import Dataset, load_dataset
 from cdmsense.training.intervals import calibrate_model
 from cdmsense.training.train import VARIANT_DEFAULTS, TrainConfig, train_model
@@ -58,7 +58,8 @@ def build_depth(data_path: Path, out: Path, *, also: Path | None = None, seed: i
     if not without_depth and calibrate_on is not None:
         # Its 90 % intervals on single samples, as the stream reads: a calibration campaign
         # of its own at uniform depths (training.calibration_campaign).
-        calibrate_on_campaign(result.onnx_path, data, load_dataset(calibrate_on))
+        calibrate_on_campaign(result.onnx_path, data, load_dataset(calibrate_on),
+                              confidence=DEPTH_CONFIDENCE)
     elif not without_depth:
         # Its 90 % intervals, on its own held-out trials of both campaigns (training.intervals).
         calibrate_model(result.onnx_path, data)

@@ -174,13 +174,22 @@ def check_sets(model_path: Path, sets: dict[str, Path], *,
     if scale is None:
         raise ValueError(f"{model_path}: no calibrated scan intervals (run `calibrate` first)")
     out: dict[str, Any] = {}
+    everything: list[Trial] = []
     for name, path in sets.items():
         trials = _scan_trials(path)
+        everything.extend(trials)
         ds = load_dataset(path)
         out[name] = {"path": path.name, "trials": len(trials),
                      "twin": _twin_summary(ds.describe()["twin"]),
                      "every_shown_row": _coverage(trials, model, scale, max_steps, False),
                      "after_a_sweep": _coverage(trials, model, scale, max_steps, True)}
+    if len(sets) > 1:
+        # The sets together: the mix of shapes the calibration took (its marginal promise).
+        out["all sets"] = {"path": None, "trials": len(everything), "twin": None,
+                           "every_shown_row": _coverage(everything, model, scale, max_steps,
+                                                        False),
+                           "after_a_sweep": _coverage(everything, model, scale, max_steps,
+                                                      True)}
     return {"format": REPORT_FORMAT, "level": INTERVAL_LEVEL, "target": list(TARGET_COVERAGE),
             "scale": scale, "calibration": (model.intervals or {}).get("calibration"),
             "how": "fresh scan campaigns (seeds no model was fitted or calibrated on), each "
@@ -192,7 +201,8 @@ def check_sets(model_path: Path, sets: dict[str, Path], *,
 
 def markdown(report: dict[str, Any]) -> str:
     """The docs' table (scripts/docs_tables.py)."""
-    lines = ["| fresh scan set | rows | coverage, all joints [95 % CI] | per joint 1…5 (%) | "
+    lines = ["| fresh scan set | rows | coverage, all joints [95 % CI] | "
+             "per joint 1…5 (%) [95 % CI] | "
              "median r90 per joint 1…5 (mm) | trials |", "|---|---|---|---|---|---|"]
     for name, entry in report["sets"].items():
         for part, label in (("every_shown_row", "every row shown"),
@@ -201,12 +211,19 @@ def markdown(report: dict[str, Any]) -> str:
             t = cov["total"]
             ci = t["ci95"]
             ci_text = f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else ""
-            per = " / ".join("–" if j["coverage"] is None else f"{100 * j['coverage']:.0f}"
-                             for j in cov["joints"])
+            per = " / ".join(_percent(j) for j in cov["joints"])
             radii = " / ".join(f"{r:.2f}" for r in cov["radius_mm"])
             lines.append(f"| {name} | {label} | {100 * t['coverage']:.1f} %{ci_text} | {per} | "
                          f"{radii} | {t['n_trials']} |")
     return "\n".join(lines)
+
+
+def _percent(part: dict[str, Any]) -> str:
+    if part["coverage"] is None:
+        return "–"
+    ci = part["ci95"]
+    return f"{100 * part['coverage']:.0f}" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
+                                              if ci else "")
 
 
 def main(argv: list[str] | None = None) -> int:
