@@ -79,6 +79,9 @@ async def test_create_run_and_export_a_trial(client: httpx.AsyncClient) -> None:
     ({"section": 1, "direction": "sideways"}, "direction"),
     ({"section": 1, "colour": "red"}, "colour"),
     ({"direction": "both"}, "section"),
+    ({"section": 3, "pattern": "scan", "scan_levels": 0}, "scan_levels"),
+    ({"section": 3, "pattern": "scan", "scan_depths": 99}, "scan_depths"),
+    ({"section": 3, "pattern": "scan", "scan_max_mm": 120.0}, "scan_max_mm"),
 ])
 async def test_invalid_parameters_are_422_naming_the_field(
         client: httpx.AsyncClient, body: dict[str, Any], field: str) -> None:

@@ -1,9 +1,12 @@
 """The step plan of a ``scan`` trial: the bend held at a few levels, the racks sweeping the depth.
 
-Per direction, the tendon goes to ``SCAN_LEVELS`` levels rising to ``max_steps`` (each a whole
+Per direction, the tendon goes to ``scan_levels`` levels rising to ``max_steps`` (each a whole
 number of ``increment``); at each level it is held while both racks step down the channel from
-``SCAN_MIN_MM`` to ``SCAN_MAX_MM`` and back (``SCAN_DEPTHS`` depths each way, the turning depth
-once), a row at every depth; a last row brings the tendon back to 0 at the shallowest depth.
+``scan_min_mm`` to ``scan_max_mm`` and back (``scan_depths`` depths each way, the turning depth
+once), a row at every depth; a last row brings the tendon back to 0 at the shallowest depth. The
+four are fields of the trial's spec (:class:`~cdmsense.trials.spec.StepParams`, validated);
+their defaults are the constants below (4 levels, 12 depths, 1..86 mm), which the shipped
+reading model was fitted on.
 
 The depths are the encoders' readings (SLIDE is closed-loop on them). The deepest is short of
 the body's end: with a bend ``Θ`` the sensor tips sit ``offset · Θ`` (up to about 12 mm on
@@ -28,11 +31,13 @@ def scan_depths_mm(n: int = SCAN_DEPTHS, lo: float = SCAN_MIN_MM,
 
 
 def scan_levels(spec: StepParams) -> list[int]:
-    """The held tendon targets of one direction, steps (distinct, rising, > 0)."""
+    """The held tendon targets of one direction, steps (distinct, rising, > 0):
+    ``spec.scan_levels`` of them (``SCAN_LEVELS`` by default)."""
     inc = spec.increment
+    levels = spec.scan_levels
     out: list[int] = []
-    for k in range(1, SCAN_LEVELS + 1):
-        target = max(inc, round(spec.max_steps * k / SCAN_LEVELS / inc) * inc)
+    for k in range(1, levels + 1):
+        target = max(inc, round(spec.max_steps * k / levels / inc) * inc)
         if not out or target > out[-1]:
             out.append(min(target, spec.max_steps))
     return out
@@ -41,7 +46,7 @@ def scan_levels(spec: StepParams) -> list[int]:
 def scan_steps(spec: StepParams) -> list[Step]:
     """Every row of a scan trial in order (see the module's docstring)."""
     steps: list[Step] = []
-    sweep = scan_depths_mm()
+    sweep = scan_depths_mm(spec.scan_depths, spec.scan_min_mm, spec.scan_max_mm)
     for direction in spec.directions:
         actuator = ACTUATOR_FOR[direction]
         for target in scan_levels(spec):

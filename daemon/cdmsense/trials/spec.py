@@ -82,6 +82,25 @@ class StepParams(BaseModel):
         "sweep the depth range); mixed (campaigns only)")
     pattern_seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = Field(
         0, description="seed of the random depths of partial, reversals and holds")
+    # The scan pattern's plan (trials/scan_plan.py; ignored by the other patterns).
+    scan_levels: Annotated[JsonInt, Field(ge=1, le=12)] = Field(
+        4, description="scan: bend levels per direction, rising to max_steps (1..12)")
+    scan_depths: Annotated[JsonInt, Field(ge=2, le=40)] = Field(
+        12, description="scan: depths per sweep one way, evenly spaced (2..40)")
+    scan_min_mm: Annotated[JsonFloat, Field(ge=0, le=50, allow_inf_nan=False)] = Field(
+        1.0, description="scan: the shallowest depth (encoder reading), mm (0..50); the "
+        "reading model's baseline is a sweep's reading there, so keep it near nothing inside")
+    scan_max_mm: Annotated[JsonFloat, Field(ge=1, le=90, allow_inf_nan=False)] = Field(
+        86.0, description="scan: the deepest depth (encoder reading), mm (1..90, above "
+        "scan_min_mm); bent, a sensor tip sits up to ~12 mm beyond its reading, and the body "
+        "ends at 102.14 mm")
+
+    @model_validator(mode="after")
+    def _scan_range(self) -> StepParams:
+        if self.scan_max_mm <= self.scan_min_mm:
+            raise ValueError(f"scan_max_mm ({self.scan_max_mm:g}) must be deeper than "
+                             f"scan_min_mm ({self.scan_min_mm:g})")
+        return self
 
     @field_validator("max_steps")
     @classmethod

@@ -50,3 +50,35 @@ def test_campaigns_take_scan_but_mixed_never_picks_it() -> None:
         TrialSpec(section=3, pattern="mixed")
     # Other patterns' rows have no scan depth: the runner never slides during them.
     assert all(s.scan_depth_mm is None for s in step_plan(TrialSpec(section=3)))
+
+
+def test_the_scan_levels_and_sweep_depths_are_fields_of_the_spec() -> None:
+    spec = TrialSpec(section=3, pattern="scan", direction="positive", max_steps=1200,
+                     increment=10, scan_levels=3, scan_depths=5, scan_min_mm=2.0,
+                     scan_max_mm=60.0)
+    plan = step_plan(spec)
+    assert scan_levels(spec) == [400, 800, 1200]
+    per_level = 2 * 5 - 1
+    assert len(plan) == spec.total_rows == 3 * per_level + 1
+    depths = [s.scan_depth_mm for s in plan[:per_level]]
+    assert depths == [2.0, 16.5, 31.0, 45.5, 60.0, 45.5, 31.0, 16.5, 2.0]
+    assert plan[-1].scan_depth_mm == 2.0 and plan[-1].target_steps == 0
+    # A campaign hands them to each of its trials; the defaults are the shipped plan's.
+    campaign = CampaignSpec(sections=[2, 4], pattern="scan", scan_levels=2, scan_depths=3)
+    assert {(t.scan_levels, t.scan_depths) for t in campaign.trial_specs()} == {(2, 3)}
+    default = TrialSpec(section=3, pattern="scan")
+    assert (default.scan_levels, default.scan_depths, default.scan_min_mm,
+            default.scan_max_mm) == (4, SCAN_DEPTHS, SCAN_MIN_MM, SCAN_MAX_MM)
+
+
+@pytest.mark.parametrize("bad", [
+    {"scan_levels": 0}, {"scan_levels": 13}, {"scan_depths": 1}, {"scan_depths": 41},
+    {"scan_min_mm": -1.0}, {"scan_max_mm": 95.0}, {"scan_min_mm": 40.0, "scan_max_mm": 40.0},
+    {"scan_min_mm": 50.0, "scan_max_mm": 20.0}, {"scan_max_mm": float("nan")},
+    {"scan_levels": "4"}, {"scan_levels": 2.5}, {"scan_depths": True},
+])
+def test_bad_scan_fields_are_refused_with_their_name(bad: dict[str, object]) -> None:
+    with pytest.raises(ValidationError, match="scan_"):
+        TrialSpec(section=3, pattern="scan", **bad)  # type: ignore[arg-type]
+    with pytest.raises(ValidationError, match="scan_"):
+        CampaignSpec(sections=[3], pattern="scan", **bad)  # type: ignore[arg-type]
