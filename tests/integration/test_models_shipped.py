@@ -122,3 +122,16 @@ def test_the_scan_fusion_report_is_of_the_shipped_reading_model_and_network() ->
         (MODELS / "full.onnx").read_bytes()).hexdigest()
     for entry in report["sets"].values():
         assert entry["scan_fusion"]["n_trials"] >= 5
+
+
+def test_the_scan_intervals_report_is_of_the_shipped_reading_model() -> None:
+    # docs/data/scan-intervals.json (scripts/evaluate_scan_fusion.sh) must be regenerated after
+    # `make model` changes models/scan-fusion.json (its fit or its intervals' calibration).
+    import hashlib
+
+    report = json.loads((ROOT / "docs/data/scan-intervals.json").read_text())
+    shipped = MODELS / "scan-fusion.json"
+    assert report["model_sha256"] == hashlib.sha256(shipped.read_bytes()).hexdigest()
+    assert report["scale"] == json.loads(shipped.read_text())["intervals"]["scale"]
+    for entry in report["sets"].values():
+        assert entry["every_shown_row"]["total"]["n_trials"] >= 5

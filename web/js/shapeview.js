@@ -333,7 +333,7 @@ export class ShapeView {
       ctx.fillText(label, x + 26 * d, y);
       y += 16 * d;
     };
-    item(c.accent, false, "estimate (model)");
+    item(c.accent, false, f.scan ? "estimate (scan fusion)" : "estimate (model)");
     if (this.drawn.band) {
       ctx.fillStyle = BAND_FILL;
       ctx.fillRect(x, y - 5 * d, 20 * d, 10 * d);

@@ -190,7 +190,10 @@ def check_sets(model_path: Path, sets: dict[str, Path], *,
                                                         False),
                            "after_a_sweep": _coverage(everything, model, scale, max_steps,
                                                       True)}
+    import hashlib
+
     return {"format": REPORT_FORMAT, "level": INTERVAL_LEVEL, "target": list(TARGET_COVERAGE),
+            "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
             "scale": scale, "calibration": (model.intervals or {}).get("calibration"),
             "how": "fresh scan campaigns (seeds no model was fitted or calibrated on), each "
                    "trial played through the scan fusion row by row; coverage = share of "
