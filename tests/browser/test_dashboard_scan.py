@@ -65,13 +65,35 @@ async def scan_until(daemon: DaemonProcess, predicate: Any, timeout_s: float) ->
             pytest.fail(f"scan: {body} after {timeout_s} s\n{daemon.log_text()[-3000:]}")
 
 
+async def until_linked(daemon: DaemonProcess, method: str, path: str, body: dict[str, Any],
+                       attempts: int = 4) -> httpx.Response:
+    """``method path`` until it is not a 503 (the rig link lost). The twin runs on the daemon's
+    event loop, and its obstacle contact solve can hold that loop for over the link's 3 s
+    silence on a loaded machine: the link drops and comes back. A command that fails for that
+    is sent again, at most ``attempts`` times; any other answer is returned as it is. A full
+    bend into the block takes tens of seconds of that solve: the client waits 90 s."""
+    def send() -> httpx.Response:
+        return httpx.request(method, daemon.base_url + path, headers=daemon.auth, json=body,
+                             timeout=90)
+
+    answer = send()
+    for _ in range(attempts - 1):
+        if answer.status_code != 503:
+            break
+        async with asyncio.timeout(60):
+            while not rig_ready(daemon):
+                await asyncio.sleep(0.5)
+        answer = send()
+    return answer
+
+
 async def test_an_s_shape_scan_draws_the_whole_shape_with_its_band_without_a_camera(
         browser: Browser, s_shape_twin: DaemonProcess, tmp_path: Path) -> None:
     daemon = s_shape_twin
-    moved = rest(daemon, "POST", "/api/rig/move",
-                 json={"actuator": "A", "target": 1440, "wait": True, "timeout_s": 60})
+    moved = await until_linked(daemon, "POST", "/api/rig/move",
+                               {"actuator": "A", "target": 1440, "wait": True, "timeout_s": 60})
     assert moved.status_code == 200, moved.text
-    started = rest(daemon, "POST", "/api/scan/start", json={})
+    started = await until_linked(daemon, "POST", "/api/scan/start", {})
     assert started.status_code == 200, started.text
     console = Console()
     page = await open_dashboard(browser, daemon, console)
@@ -114,6 +136,6 @@ async def test_an_s_shape_scan_draws_the_whole_shape_with_its_band_without_a_cam
     stopped = rest(daemon, "POST", "/api/scan/stop")
     assert stopped.status_code == 200, stopped.text
     await scan_until(daemon, lambda s: s["state"] == "idle", 60)
-    back = rest(daemon, "POST", "/api/rig/move",
-                json={"actuator": "A", "target": 0, "wait": True, "timeout_s": 60})
+    back = await until_linked(daemon, "POST", "/api/rig/move",
+                              {"actuator": "A", "target": 0, "wait": True, "timeout_s": 60})
     assert back.status_code == 200, back.text
