@@ -80,7 +80,8 @@ async def test_without_a_camera_the_whole_shape_is_drawn_with_its_band(
     # The table gives each joint's interval with its unit; no camera columns, switch or panel.
     await page.wait_for_timeout(400)
     cells = await page.locator("#joint-table td.r90").all_inner_texts()
-    assert cells == [f"± {r:.2f}" for r in radii if r is not None], cells
+    # As the frame sent them (3 decimals: 1.2653 goes as 1.265, shown as 1.26).
+    assert cells == [f"± {round(r, 3):.2f}" for r in radii if r is not None], cells
     assert "mm" in await page.locator("#joint-table thead").inner_text()
     assert "no-camera" in (await page.get_attribute("#joint-table", "class") or "")
     assert not await page.locator("#joint-table td.cam").first.is_visible()
