@@ -93,7 +93,7 @@ class StepParams(BaseModel):
     scan_max_mm: Annotated[JsonFloat, Field(ge=1, le=90, allow_inf_nan=False)] = Field(
         86.0, description="scan: the deepest depth (encoder reading), mm (1..90, above "
         "scan_min_mm); bent, a sensor tip sits up to ~12 mm beyond its reading, and the body "
-        "ends at 102.14 mm")
+        f"ends at {CDM_LENGTH_MM:g} mm")
 
     @model_validator(mode="after")
     def _scan_range(self) -> StepParams:
