@@ -68,6 +68,10 @@ class ScanFeed(Protocol):
         """The fused shape, ``(5, 2)`` mm, joint 1 first; None before a reading."""
         ...
 
+    def r90_mm(self) -> np.ndarray | None:
+        """Each fused joint's calibrated 90 % radius ``(5,)`` mm; None without a calibration."""
+        ...
+
     def status(self) -> ScanStatus: ...
 
 
@@ -250,8 +254,12 @@ class ShapeStream:
         if joints is None or at is None:
             return
         arcs = dict(zip(range(1, 6), self.section_depths_mm, strict=False))
+        # The fused joints' 90 % radii (the filter's covariance, calibrated), when it has them.
+        r90 = scan.r90_mm()
+        r90_mm = (None if r90 is None else
+                  {n: float(r) for n, r in enumerate(r90.reshape(-1)[:5].tolist(), start=1)})
         self.board.update("scan", {n: (float(x), float(y)) for n, (x, y) in
-                                   enumerate(joints.tolist(), start=1)}, at, arcs)
+                                   enumerate(joints.tolist(), start=1)}, at, arcs, r90_mm)
 
     @staticmethod
     def _with_scan(frame: ShapeFrame, scan: ScanFeed) -> ShapeFrame:
