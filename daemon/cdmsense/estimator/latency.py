@@ -36,7 +36,9 @@ class LatencyHistogram:
     """Latencies in µs: cumulative log buckets and the last ``window`` values."""
 
     def __init__(self, window: int = 4096) -> None:
-        self._counts = np.zeros(N_BUCKETS, dtype=np.int64)
+        # A list, not an ndarray: incrementing a Python int is ~10x cheaper than an ndarray
+        # element, and record() runs on every estimate; the readers convert it.
+        self._counts: list[int] = [0] * N_BUCKETS
         self._window = np.zeros(window, dtype=np.float64)
         self._filled = 0
         self._pos = 0
@@ -66,7 +68,7 @@ class LatencyHistogram:
         if self.count == 0:
             return None
         target = q * self.count
-        cum = np.cumsum(self._counts)
+        cum = np.cumsum(np.asarray(self._counts, dtype=np.int64))
         return _upper_us(int(np.searchsorted(cum, target, side="left")))
 
     @property
@@ -78,7 +80,7 @@ class LatencyHistogram:
         labels = labels or {}
         family = HistogramMetricFamily(name, documentation, labels=list(labels))
         edges = np.array([_upper_us(b) for b in range(N_BUCKETS)])
-        cum = np.cumsum(self._counts)
+        cum = np.cumsum(np.asarray(self._counts, dtype=np.int64))
         buckets: list[tuple[str, float]] = []
         for bound in PROMETHEUS_BOUNDS_US:
             # Buckets whose upper edge is <= bound count below it.

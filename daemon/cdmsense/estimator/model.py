@@ -39,6 +39,7 @@ class OnnxModel:
 
     def __init__(self, path: Path, *, threads: int = 1) -> None:
         self.path = Path(path)
+        self._name = self.path.stem  # read on every estimate: Path.stem costs ~1 µs a call
         if not self.path.is_file():
             raise ModelError(f"{self.path}: no such model file")
         self.sidecar: Sidecar = load_sidecar(self.path)
@@ -69,7 +70,7 @@ class OnnxModel:
 
     @property
     def name(self) -> str:
-        return self.path.stem
+        return self._name
 
     @property
     def output_width(self) -> int:

@@ -63,6 +63,7 @@ class HistoryOnnxModel:
         import onnxruntime as ort
 
         self.path = Path(path)
+        self._name = self.path.stem  # read on every estimate: Path.stem costs ~1 µs a call
         if not self.path.is_file():
             raise ModelError(f"{self.path}: no such model file")
         self.sidecar: Sidecar = load_sidecar(self.path)
@@ -99,7 +100,7 @@ class HistoryOnnxModel:
 
     @property
     def name(self) -> str:
-        return self.path.stem
+        return self._name
 
     @property
     def output_width(self) -> int:

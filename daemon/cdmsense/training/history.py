@@ -89,7 +89,9 @@ def step_module(fitted: Fitted, spec: HistorySpec) -> Any:
         def forward(self, x: Any, state: Any) -> tuple[Any, Any]:
             proj: Any = self.u_proj
             u = torch.matmul(x - self.u_mean, proj)  # [B, 3]
-            u_rep = torch.repeat_interleave(u, self.k, dim=1)  # [B, 3K], signal-major
+            # [B, S·K], signal-major; one width (the shipped choice): no Tile/Flatten in the
+            # graph, each node costs the daemon ~0.5 µs an estimate
+            u_rep = u if self.k == 1 else torch.repeat_interleave(u, self.k, dim=1)
             started = state[:, :1]
             prev = started * state[:, 1:] + (1.0 - started) * u_rep
             band: Any = self.band

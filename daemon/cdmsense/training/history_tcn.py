@@ -1,0 +1,224 @@
+"""A small causal temporal-convolution network over the recent rows (issue 15, item 2).
+
+The learned-history alternative to the play features (:mod:`~cdmsense.training.history`) and
+the GRU (:mod:`~cdmsense.training.history_eval`): dilated 1-D convolutions (kernel 2, dilations
+1, 2, 4: a receptive field of :data:`WINDOW` = 8 rows, the current one and seven before it) over
+the whitened readings, whose last output (:data:`CHANNELS` channels) feeds the fast-size network
+beside the current readings. Causal by construction: the convolutions are "valid" over exactly
+the receptive field, so the output at a row sees only that row and the seven before it.
+
+Exported for streaming like the play model: the graph takes ``rfs_encoders`` ``[1, 4]`` and
+``state_in`` ``[1, 1 + 7·4]`` (a "started" flag and the seven previous readings, oldest first,
+raw) and gives ``joints_mm`` and ``state_out`` (the buffer shifted by one: the receptive field
+*is* the state). All zeros is "no history": the buffer is filled with the first reading, as the
+training windows are padded at each trial's start. One call advances the buffer by one entry:
+the model was trained over rows, so it is stepped once per row (a TCN is not rate-independent,
+unlike a play operator; see docs/training.md "History-aware").
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cdmsense.estimator.sidecar import INPUT_NAME, OUTPUT_NAME
+from cdmsense.estimator.state import STATE_IN, STATE_OUT
+from cdmsense.training.dataset import Trial, targets_of
+from cdmsense.training.train import TrainConfig, fit_normalisation
+
+FloatArray = npt.NDArray[np.float64]
+
+DILATIONS: tuple[int, ...] = (1, 2, 4)
+WINDOW = 1 + sum(DILATIONS)  # rows in the receptive field (kernel 2)
+CHANNELS = 32
+TCN_EPOCHS = 40
+OPSET = 17
+
+
+def state_width(window: int = WINDOW) -> int:
+    """The "started" flag and the ``window - 1`` previous readings (4 each)."""
+    return 1 + 4 * (window - 1)
+
+
+def windows(x: FloatArray, window: int = WINDOW) -> FloatArray:
+    """One trial's rows ``(n, 4)`` -> ``(n, window, 4)``: each row with the ``window - 1``
+    before it, oldest first; the first row repeated before the trial's start (no history)."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 4)
+    if len(x) == 0:
+        return np.zeros((0, window, 4))
+    padded = np.concatenate([np.repeat(x[:1], window - 1, axis=0), x])
+    idx = np.arange(len(x))[:, None] + np.arange(window)[None, :]
+    return np.asarray(padded[idx])
+
+
+@dataclass(slots=True)
+class FittedTcn:
+    module: Any  # raw readings [B, WINDOW, 4] -> mm [B, 2]
+    parameters: int
+    best_epoch: int
+    best_val: float
+    seconds: float
+
+
+def build_tcn(channels: int = CHANNELS, head_width: int = 128,
+              dilations: tuple[int, ...] = DILATIONS) -> Any:
+    import torch
+    from torch import nn
+
+    from cdmsense.training.network import CalibrationNet
+
+    class CausalTcn(nn.Module):
+        """Whitened windows ``[B, W, 4]`` -> the normalised joint ``[B, 2]``."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            ins = [4, *([channels] * (len(dilations) - 1))]
+            self.convs = nn.ModuleList(nn.Conv1d(i, channels, kernel_size=2, dilation=d)
+                                       for i, d in zip(ins, dilations, strict=True))
+            self.head = CalibrationNet(2, head_width, inputs=4 + channels)
+
+        def forward(self, z: Any) -> Any:
+            h = z.transpose(1, 2)
+            for conv in self.convs:  # "valid": each layer shortens by its dilation
+                h = torch.relu(conv(h))
+            return self.head(torch.cat([z[:, -1, :], h[:, :, -1]], dim=1))
+
+    return CausalTcn()
+
+
+def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
+            epochs: int = TCN_EPOCHS, channels: int = CHANNELS,
+            say: Callable[[str], None] | None = None) -> FittedTcn:
+    """Adam on the normalised MSE over rows' windows, one-cycle rate, the fast recipe's batch,
+    rate and input noise, the best validation epoch kept."""
+    import torch
+    from torch import nn
+
+    from cdmsense.training.network import parameter_count
+
+    t0 = time.perf_counter()
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    x_tr = np.concatenate([windows(t.inputs) for t in train])
+    x_va = np.concatenate([windows(t.inputs) for t in validation])
+    y_tr, y_va = targets_of(train, "fast"), targets_of(validation, "fast")
+    norm = fit_normalisation(x_tr[:, -1, :], y_tr)
+
+    def z_in(w: FloatArray) -> Any:
+        return torch.tensor((w - norm.x_mean) @ norm.x_whiten, dtype=torch.float32)
+
+    def z_out(y: FloatArray) -> Any:
+        return torch.tensor((y - norm.y_mean) / norm.y_scale, dtype=torch.float32)
+
+    net = build_tcn(channels, config.resolved_width)
+    xt, yt, xv, yv = z_in(x_tr), z_out(y_tr), z_in(x_va), z_out(y_va)
+    batches = math.ceil(len(xt) / config.batch_size)
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr,
+                                                total_steps=epochs * batches)
+    best, best_epoch, best_state = math.inf, 0, None
+    for epoch in range(1, epochs + 1):
+        net.train()
+        perm = torch.randperm(len(xt), generator=gen)
+        for b in range(batches):
+            idx = perm[b * config.batch_size:(b + 1) * config.batch_size]
+            xb = xt[idx]
+            if config.input_noise:
+                xb = xb + config.input_noise * torch.randn(xb.shape, generator=gen)
+            opt.zero_grad(set_to_none=True)
+            loss = ((net(xb) - yt[idx]) ** 2).mean()
+            loss.backward()
+            opt.step()
+            sched.step()
+        net.eval()
+        with torch.no_grad():
+            val = float(((net(xv) - yv) ** 2).mean())
+        if val < best:
+            best, best_epoch = val, epoch
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        if say is not None and epoch % 10 == 0:
+            say(f"tcn epoch {epoch}/{epochs}: validation {val:.4f} (best {best:.4f})")
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    net.eval()
+
+    class Raw(nn.Module):
+        """Raw windows in, mm out: the whitening and the output scale inside the graph."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = net
+            self.register_buffer("x_mean", torch.tensor(norm.x_mean, dtype=torch.float32))
+            self.register_buffer("x_whiten", torch.tensor(norm.x_whiten, dtype=torch.float32))
+            self.register_buffer("y_mean", torch.tensor(norm.y_mean, dtype=torch.float32))
+            self.register_buffer("y_scale", torch.tensor(norm.y_scale, dtype=torch.float32))
+
+        def forward(self, w: Any) -> Any:
+            x_mean: Any = self.x_mean
+            x_whiten: Any = self.x_whiten
+            return self.net(torch.matmul(w - x_mean, x_whiten)) * self.y_scale + self.y_mean
+
+    return FittedTcn(Raw().eval(), parameter_count(net), best_epoch, best,
+                     round(time.perf_counter() - t0, 1))
+
+
+def tcn_predict(fitted: FittedTcn) -> Callable[[Trial], FloatArray]:
+    """Score a trial's rows in order through the windowed module (no export)."""
+    import torch
+
+    def predict(t: Trial) -> FloatArray:
+        with torch.no_grad():
+            out = fitted.module(torch.tensor(windows(t.inputs), dtype=torch.float32)).numpy()
+        return np.asarray(out, dtype=np.float64)
+
+    return predict
+
+
+def step_module(fitted: FittedTcn, window: int = WINDOW) -> Any:
+    """The streaming graph: (reading, buffer) -> (joint, buffer shifted by one)."""
+    import torch
+    from torch import nn
+
+    class TcnStep(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.inner = fitted.module
+            self.past = window - 1
+
+        def forward(self, x: Any, state: Any) -> tuple[Any, Any]:
+            started = state[:, :1]
+            past = state[:, 1:].reshape(-1, self.past, 4)
+            # no history: the buffer is the first reading repeated (the training padding)
+            past = started.unsqueeze(2) * past + (1.0 - started.unsqueeze(2)) * x.unsqueeze(1)
+            seq = torch.cat([past, x.unsqueeze(1)], dim=1)
+            y = self.inner(seq)
+            return y, torch.cat([torch.ones_like(started), seq[:, 1:, :].reshape(-1, 4 * self.past)],
+                                dim=1)
+
+    return TcnStep().eval()
+
+
+def export_bytes(module: Any, width: int) -> bytes:
+    import onnx
+    import torch
+
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        export: Any = torch.onnx.export
+        export(module, (torch.zeros(1, 4), torch.zeros(1, width)), buf,
+               input_names=[INPUT_NAME, STATE_IN], output_names=[OUTPUT_NAME, STATE_OUT],
+               dynamic_axes={n: {0: "batch"} for n in (INPUT_NAME, STATE_IN, OUTPUT_NAME,
+                                                        STATE_OUT)},
+               opset_version=OPSET, dynamo=False)
+    data = buf.getvalue()
+    onnx.checker.check_model(onnx.load_from_string(data))
+    return data
