@@ -273,7 +273,8 @@ def timing(history: HistoryOnnxModel, fast: OnnxModel | None, x: FloatArray, cal
 
 
 def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Path | None,
-             *, gru: bool = True, calls: int = 20000, progress: bool = True) -> dict[str, Any]:
+             *, gru: bool = True, tcn: bool = True, calls: int = 20000,
+             progress: bool = True) -> dict[str, Any]:
     t0 = time.perf_counter()
     history = HistoryOnnxModel(model_path)
     sc = history.sidecar.raw
@@ -298,6 +299,11 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     if gru:
         say("training the GRU comparator")
         predictors["gru"] = train_gru(tr, va, cfg)
+    if tcn:
+        from cdmsense.training.history_tcn import fit_tcn, tcn_predict
+
+        say("training the TCN comparator")
+        predictors["tcn"] = tcn_predict(fit_tcn(tr, va, cfg, say=say))
     fast = OnnxModel(fast_path) if fast_path is not None else None
     if fast is not None:
         predictors["fast"] = lambda t: fast.predict(t.inputs)
@@ -315,6 +321,11 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     patterns = sorted({t.pattern or "?" for t in trials})
     by_pattern = {p: class_summary(errors, [np.full(t.rows, (t.pattern or "?") == p)
                                             for t in trials], sections) for p in patterns}
+    from cdmsense.training.history_residuals import analyse
+
+    say("where the stateless errors are (residual analysis)")
+    residuals = {"analyses": [analyse(trials, predictors[n], n)
+                              for n in ("stateless", "fast") if n in predictors]}
     x_time = np.concatenate([t.inputs for t in trials])
     say("timing")
     times = timing(history, fast, x_time, calls)
@@ -338,8 +349,10 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
             "play-wide": f"ablation: plays on {', '.join(WIDE_SIGNALS)} at half-widths "
                          f"{WIDE_WIDTHS} SD, same recipe and split",
             "gru": f"GRU (hidden {GRU_HIDDEN}) over rows + the width-128 network, same split",
+            "tcn": "causal TCN (kernel 2, dilations 1, 2, 4: 8 rows; 32 channels) + the "
+                   "width-128 network, same split (training/history_tcn.py)",
             "fast": "shipped models/fast.onnx (stateless, trained on the paper's loops)",
-        } | ({} if gru else {"gru": None}),
+        } | ({} if gru else {"gru": None}) | ({} if tcn else {"tcn": None}),
         "classes": {"straighten": "rows while the tendon target falls",
                     "bend": "rows while it rises (or holds after rising)",
                     "after_reversal": f"the {AFTER_REVERSAL_ROWS} rows from each change of the "
@@ -348,6 +361,7 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
                     "all": "every row"},
         "by_class": by_class,
         "by_pattern": by_pattern,
+        "residuals": residuals,
         "timing": times,
         "targets": {
             "straighten_reduction": {"target": TARGET_REDUCTION, "value": straight["value"],
@@ -413,11 +427,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fast", type=Path, default=Path("models/fast.onnx"),
                         help="the shipped stateless model for reference ('' for none)")
     parser.add_argument("--no-gru", action="store_true", help="skip the GRU comparator")
+    parser.add_argument("--no-tcn", action="store_true", help="skip the TCN comparator")
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per row")
     parser.add_argument("--out", type=Path, help="write the report JSON here")
     args = parser.parse_args(argv)
     fast = args.fast if str(args.fast) and args.fast.is_file() else None
     report = evaluate(args.model, args.train_data, args.fresh, fast, gru=not args.no_gru,
+                      tcn=not args.no_tcn,
                       calls=args.calls)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -222,3 +222,70 @@ def export_bytes(module: Any, width: int) -> bytes:
     data = buf.getvalue()
     onnx.checker.check_model(onnx.load_from_string(data))
     return data
+
+
+def ort_sequence(data: bytes, x: FloatArray, width: int) -> FloatArray:
+    """The exported graph run one row at a time over one trial, its buffer fed back."""
+    from cdmsense.training.history import ort_sequence as step_by_step
+
+    return step_by_step(data, x, width)
+
+
+def write_tcn_model(fitted: FittedTcn, out_dir: Any, name: str, dataset: Any, split: Any,
+                    test: list[Trial], *, max_diff_mm: float = 1e-3) -> tuple[Any, dict[str, Any]]:
+    """Export the streaming graph, check it step by step against the windowed torch module on
+    every test trial (refused above ``max_diff_mm``), and write ``<name>.onnx`` + sidecar."""
+    import platform
+    from datetime import UTC, datetime
+    from pathlib import Path
+
+    import torch
+
+    from cdmsense import __version__
+    from cdmsense.training.export import sidecar_io, write_model
+    from cdmsense.training.stats import error_table, table
+
+    width = state_width()
+    data = export_bytes(step_module(fitted), width)
+    predict = tcn_predict(fitted)
+    diff, preds = 0.0, []
+    for t in test:
+        got = ort_sequence(data, t.inputs, width)
+        diff = max(diff, float(np.max(np.abs(got - predict(t)))))
+        preds.append(got)
+    if not diff <= max_diff_mm:
+        raise RuntimeError(f"ONNX Runtime step by step differs from the windowed TCN by "
+                           f"{diff:.3g} mm (limit {max_diff_mm} mm); nothing written")
+    errors = error_table([t.name for t in test], [t.section for t in test],
+                         [t.rows for t in test],
+                         [p for t in test for p in (t.phase or ("?",) * t.rows)],
+                         targets_of(test, "fast"), np.concatenate(preds), full=False)
+    sidecar: dict[str, Any] = {
+        "variant": "fast",
+        **sidecar_io("fast"),
+        "state": {"input": STATE_IN, "output": STATE_OUT, "width": width,
+                  "initial": "zeros (no history: the buffer starts as the first reading)",
+                  "holds": ["started (0 or 1)"] + [f"reading t-{k} ({c})" for k in
+                                                   range(WINDOW - 1, 0, -1)
+                                                   for c in ("R_L", "R_R", "E_L", "E_R")],
+                  "update": "one buffer shift per call (trained over rows: one call a row)",
+                  "reset": "on activation, on a gap in seq longer than 4 samples, and on a "
+                           "rig reconnect (cdmsense.estimator.state)"},
+        "history": {"kind": "tcn", "window_rows": WINDOW, "dilations": list(DILATIONS),
+                    "channels": CHANNELS},
+        "architecture": {"type": "causal TCN (kernel 2, dilations "
+                                  f"{', '.join(map(str, DILATIONS))}) + the fast network",
+                         "width": 128, "parameters": fitted.parameters,
+                         "weights_bytes_fp32": 4 * fitted.parameters, "precision": "fp32"},
+        "dataset": dataset.describe(),
+        "split": split.as_dict(),
+        "training": {"best_epoch": fitted.best_epoch, "best_val_loss": fitted.best_val,
+                     "seconds": fitted.seconds},
+        "metrics": {"test": table(errors), "export_max_abs_diff_mm": diff,
+                    "export_limit_mm": max_diff_mm,
+                    "export_check": "ONNX Runtime step by step vs the windowed torch TCN"},
+        "software": {"cdmsense": __version__, "torch": torch.__version__,
+                     "python": platform.python_version(), "opset": OPSET},
+        "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    return write_model(Path(out_dir), name, data, sidecar), sidecar

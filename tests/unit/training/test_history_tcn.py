@@ -1,0 +1,96 @@
+"""The causal TCN (training/history_tcn.py): its windows see only the past, and the exported
+streaming graph, fed one reading at a time with its receptive-field buffer carried in
+``state_in``/``state_out``, equals the windowed torch model over the whole sequence; a zero
+state (a reset) starts the history afresh."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from cdmsense.estimator import Estimator  # noqa: E402
+from cdmsense.estimator.state import HistoryOnnxModel  # noqa: E402
+from cdmsense.training.dataset import load_dataset, split_by_trial  # noqa: E402
+from cdmsense.training.history import HISTORY_CONFIG  # noqa: E402
+from cdmsense.training.history_tcn import (  # noqa: E402
+    WINDOW,
+    fit_tcn,
+    state_width,
+    tcn_predict,
+    windows,
+    write_tcn_model,
+)
+
+
+def test_windows_are_causal_and_padded_with_the_first_row() -> None:
+    x = np.arange(40, dtype=np.float64).reshape(10, 4)
+    w = windows(x)
+    assert w.shape == (10, WINDOW, 4)
+    np.testing.assert_array_equal(w[:, -1], x)  # each window ends at its own row
+    np.testing.assert_array_equal(w[0], np.repeat(x[:1], WINDOW, axis=0))
+    np.testing.assert_array_equal(w[9], x[10 - WINDOW:])
+    # changing a later row changes no earlier window
+    y = x.copy()
+    y[6] += 100.0
+    np.testing.assert_array_equal(windows(y)[:6], w[:6])
+
+
+@pytest.fixture(scope="module")
+def tcn_model(small_archive: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    data = load_dataset(small_archive)
+    cfg = replace(HISTORY_CONFIG, width=16, batch_size=128)
+    split = split_by_trial(data.trials, 0, validation_fraction=0.2, test_fraction=0.2)
+    tr, va, te = (data.subset(split.train), data.subset(split.validation),
+                  data.subset(split.test))
+    fitted = fit_tcn(tr, va, cfg, epochs=2, channels=8)
+    out = tmp_path_factory.mktemp("tcn")
+    path, sidecar = write_tcn_model(fitted, out, "tcn", data, split, te)
+    return path, sidecar, fitted, data
+
+
+def test_onnx_step_by_step_equals_the_windowed_torch_model(tcn_model: Any) -> None:
+    path, sidecar, fitted, data = tcn_model
+    assert sidecar["state"]["width"] == state_width() == 1 + 4 * (WINDOW - 1)
+    assert sidecar["metrics"]["export_max_abs_diff_mm"] <= 1e-3
+    trial = data.trials[2]
+    model = HistoryOnnxModel(path)
+    streamed = model.predict_sequence(trial.inputs)
+    np.testing.assert_allclose(streamed, tcn_predict(fitted)(trial), atol=1e-3)
+    # the buffer matters: the same readings in another order give other answers
+    shuffled = model.predict_sequence(trial.inputs[::-1])[::-1]
+    assert np.max(np.abs(shuffled - streamed)) > 1e-3
+
+
+def test_a_reset_starts_the_buffer_afresh(tcn_model: Any) -> None:
+    path, _, fitted, data = tcn_model
+    x = data.trials[1].inputs[:30]
+    model = HistoryOnnxModel(path)
+    for row in data.trials[0].inputs[:20]:  # some other history first
+        model.predict_one(*map(float, row))
+    assert np.any(model.state != 0.0)
+    model.reset()
+    assert np.all(model.state == 0.0)
+    got = np.array([model.predict_one(*map(float, r)) for r in x], dtype=np.float64)
+    fresh = tcn_predict(fitted)(data.trials[1])[:30]
+    np.testing.assert_allclose(got, fresh, atol=1e-3)
+    # the state after k steps holds the last WINDOW-1 readings, oldest first
+    np.testing.assert_allclose(model.state[0, 1:].reshape(WINDOW - 1, 4), x[-(WINDOW - 1):],
+                               atol=1e-3)
+
+
+def test_the_estimator_streams_it_and_resets_it_on_a_seq_gap(tcn_model: Any) -> None:
+    path, _, _, data = tcn_model
+    est = Estimator([path.parent], active=path)
+    x = data.trials[1].inputs[:12]
+    for seq, row in enumerate(x, start=1):
+        est.note_seq(seq)
+        e = est.predict(*map(float, row), 3)
+        assert e.model == "tcn" and len(e.joints) == 1
+    est.note_seq(100)  # a gap: the history is forgotten
+    assert est.status()["history_resets"]["gap"] == 1
