@@ -336,8 +336,13 @@ def table_history(kind: str) -> Callable[[], str]:
 
     def render() -> str:
         from cdmsense.training.history_eval import markdown, targets_markdown, timing_markdown
+        from cdmsense.training.history_residuals import bins_markdown
+        from cdmsense.training.history_residuals import markdown as residuals_markdown
 
         report = _load("docs/data/history.json")
+        if kind in ("residuals", "residual-bins"):  # where the stateless error is
+            render = residuals_markdown if kind == "residuals" else bins_markdown
+            return render(report["residuals"])
         return {"accuracy": markdown, "timing": timing_markdown,
                 "targets": targets_markdown}[kind](report)
 
@@ -398,6 +403,8 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "history-accuracy": table_history("accuracy"),
     "history-timing": table_history("timing"),
     "history-targets": table_history("targets"),
+    "history-residuals": table_history("residuals"),
+    "history-residual-bins": table_history("residual-bins"),
     "intervals": table_intervals("models/intervals.json"),
     "intervals-fresh30": table_intervals("docs/data/intervals-fresh30.json"),
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),

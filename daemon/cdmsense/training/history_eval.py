@@ -441,6 +441,13 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown(report))
     print()
     print(timing_markdown(report))
+    from cdmsense.training.history_residuals import bins_markdown
+    from cdmsense.training.history_residuals import markdown as residuals_markdown
+
+    print()
+    print(residuals_markdown(report["residuals"]))
+    print()
+    print(bins_markdown(report["residuals"]))
     return 0
 
 

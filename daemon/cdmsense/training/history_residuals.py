@@ -27,6 +27,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -165,9 +166,7 @@ def analyse(trials: Sequence[Trial], predict: TrialPredict, name: str) -> dict[s
                                 ["falling (straightening)", "no move yet", "rising (bending)"]),
         "by_rows_since_reversal": _binned(
             since, err, along, SINCE_BINS,
-            [f"{a}-{b - 1}" if b < 10**9 else f"≥{a}" for a, b in zip(SINCE_BINS[:-1],
-                                                                       SINCE_BINS[1:],
-                                                                       strict=True)]),
+            [f"{a}-{b - 1}" if b < 10**9 else f"≥{a}" for a, b in pairwise(SINCE_BINS)]),
         "by_sweep_amplitude_mm": _binned(amp, err, along, [0, 1e-9, 4, 8, 12, 1e9],
                                          ["none yet", "<4", "4-8", "8-12", "≥12"]),
         "trial_offset_mm": {"mean": float(per_trial.mean()), "min": float(per_trial.min()),
@@ -217,7 +216,11 @@ def main(argv: list[str] | None = None) -> int:
     analyses = []
     for path in args.model:
         model = OnnxModel(path)
-        analyses.append(analyse(trials, lambda t, m=model: m.predict(t.inputs), model.name))
+
+        def predict(t: Trial, m: OnnxModel = model) -> FloatArray:
+            return m.predict(t.inputs)
+
+        analyses.append(analyse(trials, predict, model.name))
     report = {"fresh": str(args.fresh), "analyses": analyses,
               "twin_figures": "a property of the digital twin"}
     if args.out is not None:

@@ -200,8 +200,8 @@ def step_module(fitted: FittedTcn, window: int = WINDOW) -> Any:
             past = started.unsqueeze(2) * past + (1.0 - started.unsqueeze(2)) * x.unsqueeze(1)
             seq = torch.cat([past, x.unsqueeze(1)], dim=1)
             y = self.inner(seq)
-            return y, torch.cat([torch.ones_like(started), seq[:, 1:, :].reshape(-1, 4 * self.past)],
-                                dim=1)
+            shifted = seq[:, 1:, :].reshape(-1, 4 * self.past)
+            return y, torch.cat([torch.ones_like(started), shifted], dim=1)
 
     return TcnStep().eval()
 
