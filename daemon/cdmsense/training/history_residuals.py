@@ -10,7 +10,8 @@ split three ways:
 * **history-predictable**: what a regression on descriptors of the readings' past explains of
   the rest, cross-validated *by trial* (fitted on the other folds' trials, scored on unseen
   ones). The descriptors are all observable in the daemon (from the encoders' difference
-  ``E_R - E_L``, the bend, which carries no ADC noise): the direction of the last move, rows
+  ``E_R - E_L``, the bend, which carries no ADC noise; leave-one-trial-out, ridge on
+  standardised descriptors): the direction of the last move, rows
   since the last reversal (with decays over 1..30 rows: creep), the displacement since it, the
   last sweep's amplitude, each also times the bend;
 * **the remainder**: neither (noise, and whatever the twin draws per row).
@@ -39,8 +40,7 @@ from cdmsense.training.dataset import Trial, load_dataset, targets_of
 FloatArray = npt.NDArray[np.float64]
 TrialPredict = Callable[[Trial], FloatArray]
 
-FOLDS = 5
-RIDGE = 1e-3
+RIDGE = 1.0  # per row, on standardised descriptors (less shrinkage: worse out of trial)
 DECAY_ROWS: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0)
 SINCE_BINS: tuple[int, ...] = (0, 2, 5, 10, 20, 40, 10**9)
 MOVE_EPS = 1e-6  # mm of E_R - E_L: smaller changes are a hold
@@ -82,15 +82,35 @@ def descriptors_by_trial(trials: Sequence[Trial]) -> list[FloatArray]:
     return [past_descriptors(t.inputs) for t in trials]
 
 
-def _ridge(a: FloatArray, b: FloatArray) -> FloatArray:
-    g = a.T @ a
-    return np.asarray(np.linalg.solve(g + RIDGE * np.trace(g) / len(g) * np.eye(len(g)),
-                                      a.T @ b))
+def _ridge(a: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Ridge on standardised descriptors (the constant column kept as is): (coef, mu, sd)."""
+    mu, sd = a.mean(axis=0), a.std(axis=0)
+    const = sd == 0
+    mu[const], sd[const] = 0.0, 1.0
+    z = (a - mu) / sd
+    g = z.T @ z
+    coef = np.linalg.solve(g + RIDGE * len(z) * np.eye(len(g)), z.T @ b)
+    return np.asarray(coef), mu, sd
+
+
+def _trial_line(x: FloatArray, r: FloatArray) -> FloatArray:
+    u = np.asarray(x, dtype=np.float64)[:, 3] - np.asarray(x, dtype=np.float64)[:, 2]
+    a = np.stack([np.ones_like(u), u], axis=1)
+    coef, *_ = np.linalg.lstsq(a, r, rcond=None)
+    return np.asarray(a @ coef)
+
+
+def in_sample_fit(features: list[FloatArray], targets: list[FloatArray]) -> list[FloatArray]:
+    """The ridge fitted on every trial and scored on the same ones: an optimistic bound."""
+    coef, mu, sd = _ridge(np.concatenate(features), np.concatenate(targets))
+    return [((f - mu) / sd) @ coef for f in features]
 
 
 def cross_validated_fit(features: list[FloatArray], targets: list[FloatArray],
-                        folds: int = FOLDS, seed: int = 0) -> list[FloatArray]:
-    """Each trial's predicted targets from a ridge fitted on the other folds' trials."""
+                        folds: int | None = None, seed: int = 0) -> list[FloatArray]:
+    """Each trial's predicted targets from a ridge fitted on the other folds' trials
+    (``folds`` None: leave one trial out)."""
+    folds = len(features) if folds is None else folds
     order = np.random.default_rng(seed).permutation(len(features))
     fold_of = np.empty(len(features), dtype=int)
     fold_of[order] = np.arange(len(features)) % folds
@@ -100,10 +120,10 @@ def cross_validated_fit(features: list[FloatArray], targets: list[FloatArray],
         test = [i for i in range(len(features)) if fold_of[i] == k]
         if not train or not test:
             continue
-        coef = _ridge(np.concatenate([features[i] for i in train]),
-                      np.concatenate([targets[i] for i in train]))
+        coef, mu, sd = _ridge(np.concatenate([features[i] for i in train]),
+                              np.concatenate([targets[i] for i in train]))
         for i in test:
-            out[i] = features[i] @ coef
+            out[i] = ((features[i] - mu) / sd) @ coef
     return out
 
 
@@ -124,8 +144,12 @@ def analyse(trials: Sequence[Trial], predict: TrialPredict, name: str) -> dict[s
     feats = descriptors_by_trial(trials)
     offsets = [np.broadcast_to(r.mean(axis=0), r.shape) for r in residuals]
     within = [r - o for r, o in zip(residuals, offsets, strict=True)]
+    # Each trial's own offset and gain in the bend (a per-trial least-squares line in
+    # E_R - E_L): also constant over the trial, so no history of its readings sees it either.
+    affine = [_trial_line(t.inputs, r) for t, r in zip(trials, residuals, strict=True)]
     hist_all = cross_validated_fit(feats, residuals)
     hist_within = cross_validated_fit(feats, within)
+    hist_in_sample = in_sample_fit(feats, residuals)
     phase = [np.asarray(t.phase if t.phase is not None else ("?",) * t.rows) for t in trials]
 
     def share(mask_of: Callable[[int], npt.NDArray[np.bool_]]) -> dict[str, Any]:
@@ -135,13 +159,17 @@ def analyse(trials: Sequence[Trial], predict: TrialPredict, name: str) -> dict[s
         ha, hw = cat(hist_all), cat(hist_within)
         mse = float((r ** 2).sum(axis=1).mean())
         left_offset = float((w ** 2).sum(axis=1).mean())
+        left_affine = float(((r - cat(affine)) ** 2).sum(axis=1).mean())
         left_history = float(((r - ha) ** 2).sum(axis=1).mean())
+        left_in_sample = float(((r - cat(hist_in_sample)) ** 2).sum(axis=1).mean())
         left_both = float(((w - hw) ** 2).sum(axis=1).mean())
         return {
             "rows": len(r), "mean_mm": float(np.linalg.norm(r, axis=1).mean()),
             "mse_mm2": mse,
             "share_trial_offset": 1.0 - left_offset / mse,
+            "share_trial_offset_and_gain": 1.0 - left_affine / mse,
             "share_history_predictable": 1.0 - left_history / mse,
+            "share_history_in_sample": 1.0 - left_in_sample / mse,
             "share_history_after_offset": 1.0 - left_both / left_offset if left_offset else 0.0,
             "mean_mm_if_offset_removed": float(np.linalg.norm(w, axis=1).mean()),
             "mean_mm_if_history_removed": float(np.linalg.norm(r - ha, axis=1).mean()),
@@ -176,13 +204,17 @@ def analyse(trials: Sequence[Trial], predict: TrialPredict, name: str) -> dict[s
 
 def markdown(report: dict[str, Any]) -> str:
     """The shares table: per predictor and row class, mean error and what explains its MSE."""
-    lines = ["| predictor | rows | mean (mm) | MSE share: trial offset | MSE share: "
-             "history-predictable | of the rest after offsets: history-predictable | "
-             "mean if history-predictable part removed (mm) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| predictor | rows | mean (mm) | MSE share: trial offset | MSE share: trial "
+             "offset + gain | MSE share: history, fitted on these trials (optimistic) | MSE share: "
+             "history-predictable on unseen trials | of the rest after offsets: "
+             "history-predictable | mean if history-predictable part removed (mm) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for a in report["analyses"]:
         for cls, s in a["by_class"].items():
             lines.append(f"| {a['predictor']} | {cls} ({s['rows']}) | {s['mean_mm']:.3f} | "
                          f"{100 * s['share_trial_offset']:.1f} % | "
+                         f"{100 * s['share_trial_offset_and_gain']:.1f} % | "
+                         f"{100 * s['share_history_in_sample']:.1f} % | "
                          f"{100 * s['share_history_predictable']:.1f} % | "
                          f"{100 * s['share_history_after_offset']:.1f} % | "
                          f"{s['mean_mm_if_history_removed']:.3f} |")
