@@ -7,8 +7,9 @@ as the baseline in the same run, the paper architecture in fp32: p50/p99 of one
 model at depths between the sections, and of PyTorch eager at batch 1 when torch is installed.
 A history model (``estimator.state``) is timed with its state fed in and out on every call, on
 its own and as the daemon's stream calls it (``Estimator.note_seq`` + ``predict``), beside the
-stateless fast model in the same run. Ratios are to the paper fp32 model in this run and to the
-paper's 1.16 ms.
+stateless fast model in the same run; both daemon paths also in thread CPU time (the wall-clock
+p99 on a shared machine measures its load). Ratios are to the paper fp32 model in this run and to
+the paper's 1.16 ms.
 
     .venv/bin/python bench/inference.py [--models models] [--calls 20000] [--json]
 """
@@ -19,6 +20,8 @@ import argparse
 import json
 import os
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -106,6 +109,7 @@ def run(models_dir: Path, calls: int) -> list[dict[str, Any]]:
         t = time_calls(predict, x, calls)
         rows.append({"what": f"Estimator.predict ({est.active_name})", "width": None,
                      "precision": "", "outputs": None, **t})
+    rows.extend(daemon_paths_cpu(models_dir, x, calls))
     if (models_dir / "depth.onnx").is_file():
         # The depth model as the stream calls it: every sample, at any depth (here between the
         # sections), the depth input from the encoders' mean.
@@ -131,6 +135,53 @@ def _history_in_estimator(path: Path, x: np.ndarray, calls: int) -> dict[str, An
     t = time_calls(call, x, calls)
     return {"what": f"Estimator ({path.stem}: note_seq+predict)", "width": None,
             "precision": "", "outputs": None, **t}
+
+
+def cpu_time_calls(call: Callable[[float, float, float, float], object], inputs: np.ndarray,
+                   repeats: int, warmup: int = 200) -> dict[str, float]:
+    """As ``time_calls`` but the calling thread's CPU time (``time.thread_time_ns``): what
+    the call costs without the time the scheduler gave another process meanwhile. On a shared
+    machine the wall-clock p99 measures the load; this one measures the code."""
+    rows = [tuple(float(v) for v in r) for r in np.asarray(inputs).reshape(-1, 4)]
+    n = len(rows)
+    for i in range(warmup):
+        call(*rows[i % n])
+    out = np.empty(repeats, dtype=np.float64)
+    clock = time.thread_time_ns
+    for i in range(repeats):
+        a, b, c, d = rows[i % n]
+        t0 = clock()
+        call(a, b, c, d)
+        out[i] = (clock() - t0) / 1000.0
+    return {"p50_us": float(np.percentile(out, 50)), "p90_us": float(np.percentile(out, 90)),
+            "p99_us": float(np.percentile(out, 99)), "mean_us": float(out.mean()),
+            "calls": repeats}
+
+
+def daemon_paths_cpu(models_dir: Path, x: np.ndarray, calls: int) -> list[dict[str, Any]]:
+    """The history model as the stream calls it and the stateless fast model through the
+    same Estimator path, in thread CPU time, in the same run (one after the other, twice, so
+    a burst of load on the machine does not favour one)."""
+    paths = [p for p in (models_dir / "history.onnx", models_dir / "fast.onnx") if p.is_file()]
+    ests = {p.stem: Estimator([models_dir], active=p) for p in paths}
+    seq = 0
+    results: dict[str, list[dict[str, float]]] = {name: [] for name in ests}
+    for _ in range(2):
+        for name, est in ests.items():
+            def call(a: float, b: float, c: float, d: float, est: Estimator = est) -> object:
+                nonlocal seq
+                seq += 1
+                est.note_seq(seq)
+                return est.predict(a, b, c, d, 3)
+
+            results[name].append(cpu_time_calls(call, x, calls // 2))
+    rows = []
+    for name, parts in results.items():
+        merged = {k: float(np.mean([p[k] for p in parts])) for k in parts[0]}
+        merged["calls"] = float(sum(p["calls"] for p in parts))
+        rows.append({"what": f"Estimator ({name}: note_seq+predict), CPU time", "width": None,
+                     "precision": "", "outputs": None, **merged})
+    return rows
 
 
 def _inputs_any_depth(n: int = 512, seed: int = 1) -> np.ndarray:
