@@ -335,7 +335,12 @@ def table_history(kind: str) -> Callable[[], str]:
     """Issue 15 item 2: the history model against the stateless one (docs/data/history.json)."""
 
     def render() -> str:
-        from cdmsense.training.history_eval import markdown, targets_markdown, timing_markdown
+        from cdmsense.training.history_eval import (
+            markdown,
+            reductions_markdown,
+            targets_markdown,
+            timing_markdown,
+        )
         from cdmsense.training.history_residuals import bins_markdown
         from cdmsense.training.history_residuals import markdown as residuals_markdown
 
@@ -343,8 +348,8 @@ def table_history(kind: str) -> Callable[[], str]:
         if kind in ("residuals", "residual-bins"):  # where the stateless error is
             render = residuals_markdown if kind == "residuals" else bins_markdown
             return render(report["residuals"])
-        return {"accuracy": markdown, "timing": timing_markdown,
-                "targets": targets_markdown}[kind](report)
+        return {"accuracy": markdown, "timing": timing_markdown, "targets": targets_markdown,
+                "reductions": reductions_markdown}[kind](report)
 
     return render
 
@@ -403,6 +408,7 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "history-accuracy": table_history("accuracy"),
     "history-timing": table_history("timing"),
     "history-targets": table_history("targets"),
+    "history-reductions": table_history("reductions"),
     "history-residuals": table_history("residuals"),
     "history-residual-bins": table_history("residual-bins"),
     "intervals": table_intervals("models/intervals.json"),

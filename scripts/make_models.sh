@@ -10,7 +10,7 @@
 #    time, write models/ and the trade-off (SWEEP=1 adds the width/int8 sweep).
 # 3. history (issue 15): a mixed-pattern campaign (partial cycles, reversals, holds; 5 sections x
 #    $MIXED_REPEATS repeats, seed $SEED+2) and the history-aware model trained on it
-#    (cdmsense.training.history; about 45 s of CPU together).
+#    (cdmsense.training.history_tcn, a causal TCN; about 60 s of CPU together).
 # 4. The depth model: a campaign at depths drawn uniformly over the body (seed $SEED+4,
 #    $DEPTH_REPEATS repeats, `--depths uniform`), with the larger campaign's trials added;
 #    all five joints from (R_L, R_R, E_L, E_R, depth_mm) (cdmsense.training.build_depth).
@@ -64,7 +64,9 @@ steps_3_to_5() {
     echo "== history: a mixed-pattern campaign, seed $((SEED + 2)) ($MIXED_REPEATS repeats), and the history model"
     "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
         --repeats "$MIXED_REPEATS" --pattern mixed
-    "$PYTHON" -m cdmsense.training.history build --data "$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip" \
+    # The shipped history model is the causal TCN (issue 15 item 2, second attempt: the best
+    # history variant on fresh trials; docs/training.md "History-aware").
+    "$PYTHON" -m cdmsense.training.history_tcn build --data "$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip" \
         --out models --seed "$SEED" --quiet
 
     echo "== depth model: a campaign at uniform depths, seed $((SEED + 4)) ($DEPTH_REPEATS repeats)"

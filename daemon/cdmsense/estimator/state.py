@@ -56,6 +56,17 @@ def state_width(sidecar: Sidecar) -> int:
     return width
 
 
+def state_stride(sidecar: Sidecar) -> int:
+    """Samples per kept state (``state.stride_samples``, 1 when absent); ModelError when it
+    is not a whole number in 1..10000."""
+    spec = sidecar.raw.get("state")
+    value = spec.get("stride_samples", 1) if isinstance(spec, dict) else 1
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 10000:
+        raise ModelError(f"{sidecar.name}: state.stride_samples {value!r} is not a whole "
+                         "number of samples in 1..10000")
+    return value
+
+
 class HistoryOnnxModel:
     """A checked stateful session: :meth:`predict_one` feeds one sample and keeps the state."""
 
@@ -86,6 +97,11 @@ class HistoryOnnxModel:
         self._outputs = [self.sidecar.output_name, STATE_OUT]
         self._buf = np.zeros((1, 4), dtype=np.float32)
         self._state = np.zeros((1, self.width), dtype=np.float32)
+        # A history over rows (a TCN's buffer) keeps the state the graph returns only every
+        # `stride_samples` calls, so its buffer spans the time of the rows it was trained on;
+        # a rate-independent state (the play) keeps it every call (stride 1, the default).
+        self.stride = state_stride(self.sidecar)
+        self._tick = 0
         self.resets = 0
         for _ in range(8):  # a trial run: finite outputs, a state of the declared shape
             out = self.predict_one(512.0, 512.0, 50.0, 50.0)
@@ -134,7 +150,8 @@ class HistoryOnnxModel:
 
     def reset(self) -> None:
         """Forget the history: the next sample starts it afresh."""
-        self._state.fill(0.0)
+        self._state = np.zeros((1, self.width), dtype=np.float32)
+        self._tick = 0
         self.resets += 1
 
     @property
@@ -151,17 +168,28 @@ class HistoryOnnxModel:
         buf[0, 3] = er_mm
         out, state = self._session.run(self._outputs, {self._input: buf,
                                                        STATE_IN: self._state})
-        self._state = state
+        if self.stride == 1:
+            self._state = state
+        else:
+            self._tick += 1
+            if self._tick >= self.stride:
+                self._tick = 0
+                self._state = state
         return out[0]
 
     def predict_sequence(self, x: np.ndarray) -> np.ndarray:
-        """Rows of one trial in order, from no history: the outputs (float64), one per row."""
+        """Rows of one trial in order, from no history: the outputs (float64), one per row
+        (the state kept after every row, whatever the stride: rows are what it trained on)."""
         self.reset()
-        rows = np.asarray(x, dtype=np.float64).reshape(-1, 4)
-        out = np.empty((len(rows), self.output_width))
-        for i, r in enumerate(rows):
-            out[i] = self.predict_one(*map(float, r))
-        self.reset()
+        stride, self.stride = self.stride, 1
+        try:
+            rows = np.asarray(x, dtype=np.float64).reshape(-1, 4)
+            out = np.empty((len(rows), self.output_width))
+            for i, r in enumerate(rows):
+                out[i] = self.predict_one(*map(float, r))
+        finally:
+            self.stride = stride
+            self.reset()
         return out
 
 

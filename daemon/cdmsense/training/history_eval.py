@@ -134,6 +134,15 @@ def class_summary(errors: dict[str, list[FloatArray]], masks: list[npt.NDArray[n
         red = 1.0 - boot["history"] / boot["stateless"]
         lo, hi = np.quantile(red, [alpha, 1 - alpha])
         out["reduction_vs_stateless"] = {"value": 1.0 - h / s, "ci95": [float(lo), float(hi)]}
+        # every other predictor's paired change too (the same resampled trials)
+        out["reductions_vs_stateless"] = {}
+        for name in errors:
+            if name == "stateless":
+                continue
+            value = 1.0 - out["predictors"][name]["mean_mm"] / s
+            lo, hi = np.quantile(1.0 - boot[name] / boot["stateless"], [alpha, 1 - alpha])
+            out["reductions_vs_stateless"][name] = {"value": value,
+                                                    "ci95": [float(lo), float(hi)]}
     return out
 
 
@@ -299,7 +308,13 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     if gru:
         say("training the GRU comparator")
         predictors["gru"] = train_gru(tr, va, cfg)
-    if tcn:
+    shipped_kind = sc.get("history", {}).get("kind", "play")
+    if shipped_kind != "play":  # the play features, as shipped before the TCN
+        from cdmsense.training.history_features import PLAY_WIDTHS, SIGNALS
+
+        say("training the play-feature comparator")
+        predictors["play"] = train_play_variant(tr, va, cfg, SIGNALS, PLAY_WIDTHS)
+    if tcn and shipped_kind != "tcn":
         from cdmsense.training.history_tcn import fit_tcn, tcn_predict
 
         say("training the TCN comparator")
@@ -343,8 +358,11 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
                         "hysteresis, sensor and rack models), not of a rig",
         "predictors": {
             "history": "shipped models/history.onnx: "
-                       + ", ".join(sc["history"]["features"])
+                       + (", ".join(sc["history"]["features"]) if "features" in sc["history"]
+                          else str(sc["architecture"]["type"]))
                        + " + the width-128 network, ONNX step by step",
+            "play": "one play on E_R-E_L (0.05 SD) + the width-128 network (the history "
+                    "model shipped before the TCN), same split",
             "stateless": "the same network and recipe without the features, same split",
             "play-wide": f"ablation: plays on {', '.join(WIDE_SIGNALS)} at half-widths "
                          f"{WIDE_WIDTHS} SD, same recipe and split",
@@ -352,7 +370,9 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
             "tcn": "causal TCN (kernel 2, dilations 1, 2, 4: 8 rows; 32 channels) + the "
                    "width-128 network, same split (training/history_tcn.py)",
             "fast": "shipped models/fast.onnx (stateless, trained on the paper's loops)",
-        } | ({} if gru else {"gru": None}) | ({} if tcn else {"tcn": None}),
+        } | ({} if gru else {"gru": None}) | ({} if tcn and shipped_kind != "tcn"
+                                              else {"tcn": None})
+        | ({"play": None} if shipped_kind == "play" else {}),
         "classes": {"straighten": "rows while the tendon target falls",
                     "bend": "rows while it rises (or holds after rising)",
                     "after_reversal": f"the {AFTER_REVERSAL_ROWS} rows from each change of the "
@@ -389,6 +409,23 @@ def markdown(report: dict[str, Any]) -> str:
         lines.append(f"| {cls} ({s['n_rows']}) | {s['n_trials']} | " + " | ".join(cells)
                      + f" | {-100 * r['value']:+.1f} % [{-100 * r['ci95'][1]:+.1f}, "
                        f"{-100 * r['ci95'][0]:+.1f}] |")
+    return "\n".join(lines)
+
+
+def reductions_markdown(report: dict[str, Any]) -> str:
+    """Every predictor's paired change against the stateless network, per row class
+    (negative = lower error than stateless; 95 % interval over trials)."""
+    first = next(iter(report["by_class"].values()))
+    names = list(first.get("reductions_vs_stateless", {}))
+    lines = ["| rows | " + " | ".join(f"{n} vs stateless" for n in names) + " |",
+             "|" + "---|" * (len(names) + 1)]
+    for cls, s in report["by_class"].items():
+        red = s.get("reductions_vs_stateless")
+        if not s.get("n_rows") or not red:
+            continue
+        cells = [f"{-100 * red[n]['value']:+.1f} % [{-100 * red[n]['ci95'][1]:+.1f}, "
+                 f"{-100 * red[n]['ci95'][0]:+.1f}]" for n in names]
+        lines.append(f"| {cls} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -13,7 +13,12 @@ raw) and gives ``joints_mm`` and ``state_out`` (the buffer shifted by one: the r
 *is* the state). All zeros is "no history": the buffer is filled with the first reading, as the
 training windows are padded at each trial's start. One call advances the buffer by one entry:
 the model was trained over rows, so it is stepped once per row (a TCN is not rate-independent,
-unlike a play operator; see docs/training.md "History-aware").
+unlike a play operator; see docs/training.md "History-aware"). The daemon keeps the state
+only every ``stride_samples`` samples (the sidecar's, :data:`STRIDE_SAMPLES`), so the buffer
+spans the time of the rows it was trained on.
+
+``python -m cdmsense.training.history_tcn build --data MIXED --out models`` (part of
+``make model``) trains and writes the shipped ``history`` model.
 """
 
 from __future__ import annotations
@@ -39,7 +44,15 @@ FloatArray = npt.NDArray[np.float64]
 DILATIONS: tuple[int, ...] = (1, 2, 4)
 WINDOW = 1 + sum(DILATIONS)  # rows in the receptive field (kernel 2)
 CHANNELS = 32
-TCN_EPOCHS = 40
+TCN_EPOCHS = 24  # `make model`'s budget (~60 s); the validation loss has flattened by then
+# The daemon keeps the buffer every STRIDE_SAMPLES samples: one row of the mixed campaign it
+# trains on takes about 1.0 s (10 steps, settling, 10 samples averaged), 20 samples at the
+# default 20 Hz. A TCN over rows is not rate-independent: at another pace or rate its buffer
+# spans another stretch of motion than in training (docs/training.md "History-aware").
+ROW_PERIOD_S = 1.0
+DEFAULT_RATE_HZ = 20
+STRIDE_SAMPLES = round(ROW_PERIOD_S * DEFAULT_RATE_HZ)
+NAME = "history"
 OPSET = 17
 
 
@@ -268,7 +281,10 @@ def write_tcn_model(fitted: FittedTcn, out_dir: Any, name: str, dataset: Any, sp
                   "holds": ["started (0 or 1)"] + [f"reading t-{k} ({c})" for k in
                                                    range(WINDOW - 1, 0, -1)
                                                    for c in ("R_L", "R_R", "E_L", "E_R")],
-                  "update": "one buffer shift per call (trained over rows: one call a row)",
+                  "update": "the buffer shifts on every call the daemon keeps: every "
+                            f"{STRIDE_SAMPLES} samples (one training row ≈ {ROW_PERIOD_S} s at "
+                            f"{DEFAULT_RATE_HZ} Hz); over rows, every row",
+                  "stride_samples": STRIDE_SAMPLES,
                   "reset": "on activation, on a gap in seq longer than 4 samples, and on a "
                            "rig reconnect (cdmsense.estimator.state)"},
         "history": {"kind": "tcn", "window_rows": WINDOW, "dilations": list(DILATIONS),
@@ -289,3 +305,92 @@ def write_tcn_model(fitted: FittedTcn, out_dir: Any, name: str, dataset: Any, sp
         "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     return write_model(Path(out_dir), name, data, sidecar), sidecar
+
+
+def train_tcn_history(data: Any, out_dir: Any, config: TrainConfig, *, name: str = NAME,
+                      epochs: int = TCN_EPOCHS, progress: bool = True
+                      ) -> tuple[Any, dict[str, Any]]:
+    """Split by trial (the config's seed and fractions), train, export, check, write."""
+    import sys
+    from pathlib import Path
+
+    from cdmsense.training.dataset import Dataset, load_dataset, split_by_trial
+
+    dataset = data if isinstance(data, Dataset) else load_dataset(Path(data))
+    split = split_by_trial(dataset.trials, config.seed,
+                           validation_fraction=config.validation_fraction,
+                           test_fraction=config.test_fraction)
+    tr, va, te = (dataset.subset(split.train), dataset.subset(split.validation),
+                  dataset.subset(split.test))
+    va = va or tr
+    te = te or va
+
+    def say(msg: str) -> None:
+        print(msg, file=sys.stderr)
+
+    fitted = fit_tcn(tr, va, config, epochs=epochs, say=say if progress else None)
+    path, sidecar = write_tcn_model(fitted, out_dir, name, dataset, split, te)
+    write_figures(path, te)
+    return path, sidecar
+
+
+def write_figures(path: Any, test: list[Trial]) -> list[Any]:
+    """Fig. 7 (scans) and, when the test trials allow it, 8 (shapes) beside the model, the
+    ONNX model fed each test trial row by row; a Fig. 6 left by an earlier model of that name
+    is removed (this recipe keeps no per-epoch curve)."""
+    from cdmsense.estimator.state import HistoryOnnxModel
+    from cdmsense.training.evaluate import figure_data
+    from cdmsense.training.plots import plot_scans, plot_shapes
+
+    name = path.stem
+    path.with_name(f"{name}.fig6.png").unlink(missing_ok=True)
+    model = HistoryOnnxModel(path)
+    scans, shapes = figure_data(test, "fast", model.predict_sequence)
+    title = f"{name} (TCN) on its test trials ({len(test)}), fed row by row"
+    out = []
+    if scans:
+        out.append(plot_scans(scans, path.with_name(f"{name}.fig7.png"), title))
+    if shapes:
+        out.append(plot_shapes(shapes, path.with_name(f"{name}.fig8.png"), title))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+    from dataclasses import replace
+    from pathlib import Path
+
+    from cdmsense.training.history import HISTORY_CONFIG
+
+    parser = argparse.ArgumentParser(description="train the history model: a causal TCN")
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="train and export the TCN history model")
+    b.add_argument("--data", type=Path, required=True,
+                   help="a campaign archive recorded with --pattern mixed")
+    b.add_argument("--out", type=Path, default=Path("models"), help="folder [models]")
+    b.add_argument("--seed", type=int, default=0, help="split and training seed [0]")
+    b.add_argument("--epochs", type=int, default=TCN_EPOCHS, help=f"[{TCN_EPOCHS}]")
+    b.add_argument("--name", default=NAME, help=f"model name [{NAME}]")
+    b.add_argument("--quiet", action="store_true", help="no progress lines")
+    args = parser.parse_args(argv)
+    try:
+        import torch
+    except ImportError:
+        from cdmsense.training.train import TRAIN_EXTRA_HINT
+
+        print(TRAIN_EXTRA_HINT, file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    cfg = replace(HISTORY_CONFIG, seed=args.seed)
+    path, sc = train_tcn_history(args.data, args.out, cfg, name=args.name, epochs=args.epochs,
+                                 progress=not args.quiet)
+    test = sc["metrics"]["test"]
+    print(f"{path}: test trials {test['n_trials']}, total mean error "
+          f"{test['total_mean_mm']:.3f} mm, {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

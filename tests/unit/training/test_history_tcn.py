@@ -69,19 +69,22 @@ def test_onnx_step_by_step_equals_the_windowed_torch_model(tcn_model: Any) -> No
 
 def test_a_reset_starts_the_buffer_afresh(tcn_model: Any) -> None:
     path, _, fitted, data = tcn_model
-    x = data.trials[1].inputs[:30]
     model = HistoryOnnxModel(path)
-    for row in data.trials[0].inputs[:20]:  # some other history first
+    for row in data.trials[0].inputs[:30]:  # some other history first (one state kept)
         model.predict_one(*map(float, row))
     assert np.any(model.state != 0.0)
     model.reset()
     assert np.all(model.state == 0.0)
-    got = np.array([model.predict_one(*map(float, r)) for r in x], dtype=np.float64)
-    fresh = tcn_predict(fitted)(data.trials[1])[:30]
-    np.testing.assert_allclose(got, fresh, atol=1e-3)
-    # the state after k steps holds the last WINDOW-1 readings, oldest first
-    np.testing.assert_allclose(model.state[0, 1:].reshape(WINDOW - 1, 4), x[-(WINDOW - 1):],
-                               atol=1e-3)
+    x = data.trials[1].inputs[0]
+    first = model.predict_one(*map(float, x))  # no history: the buffer is this reading
+    np.testing.assert_allclose(np.asarray(first, dtype=np.float64),
+                               tcn_predict(fitted)(data.trials[1])[0], atol=1e-3)
+    for _ in range(model.stride - 2):  # the reset also restarted the stride's count
+        model.predict_one(*map(float, x))
+    assert np.all(model.state == 0.0)
+    model.predict_one(*map(float, x))
+    np.testing.assert_allclose(model.state[0, 1:].reshape(WINDOW - 1, 4),
+                               np.repeat(x[None], WINDOW - 1, axis=0), atol=1e-3)
 
 
 def test_the_estimator_streams_it_and_resets_it_on_a_seq_gap(tcn_model: Any) -> None:
@@ -94,3 +97,27 @@ def test_the_estimator_streams_it_and_resets_it_on_a_seq_gap(tcn_model: Any) -> 
         assert e.model == "tcn" and len(e.joints) == 1
     est.note_seq(100)  # a gap: the history is forgotten
     assert est.status()["history_resets"]["gap"] == 1
+
+
+def test_the_daemon_keeps_the_buffer_every_stride_samples(tcn_model: Any) -> None:
+    """Fed per sample, the buffer advances once per ``stride_samples`` (one training row's time),
+    and the estimate between two kept states sees the kept buffer plus the current sample."""
+    path, sidecar, fitted, data = tcn_model
+    assert sidecar["state"]["stride_samples"] == 20
+    model = HistoryOnnxModel(path)
+    assert model.stride == 20
+    rows = data.trials[1].inputs[:3]
+    for _ in range(19):  # 19 samples of the first reading: nothing kept yet
+        model.predict_one(*map(float, rows[0]))
+    assert np.all(model.state == 0.0)
+    model.predict_one(*map(float, rows[0]))  # the 20th: kept
+    kept = model.state[0, 1:].reshape(WINDOW - 1, 4)
+    np.testing.assert_allclose(kept, np.repeat(rows[:1], WINDOW - 1, axis=0), atol=1e-3)
+    # the next sample is estimated on [kept buffer, current] = the row windows' second row
+    got = model.predict_one(*map(float, rows[1]))
+    want = tcn_predict(fitted)(data.trials[1])[1]
+    np.testing.assert_allclose(np.asarray(got, dtype=np.float64), want, atol=1e-3)
+    # over rows (predict_sequence) every row is kept, whatever the stride
+    np.testing.assert_allclose(model.predict_sequence(rows), tcn_predict(fitted)(
+        data.trials[1])[:3], atol=1e-3)
+    assert model.stride == 20
