@@ -37,7 +37,7 @@ import numpy.typing as npt
 from cdmsense.estimator.sidecar import INPUT_NAME, OUTPUT_NAME
 from cdmsense.estimator.state import STATE_IN, STATE_OUT
 from cdmsense.training.dataset import Trial, targets_of
-from cdmsense.training.train import TrainConfig, fit_normalisation
+from cdmsense.training.train import History, TrainConfig, fit_normalisation
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -79,6 +79,7 @@ class FittedTcn:
     best_epoch: int
     best_val: float
     seconds: float
+    history: Any = None  # cdmsense.training.train.History: per-epoch losses (Fig. 6)
 
 
 def build_tcn(channels: int = CHANNELS, head_width: int = 128,
@@ -138,9 +139,11 @@ def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr,
                                                 total_steps=epochs * batches)
     best, best_epoch, best_state = math.inf, 0, None
+    curve = History()
     for epoch in range(1, epochs + 1):
         net.train()
         perm = torch.randperm(len(xt), generator=gen)
+        seen = 0.0
         for b in range(batches):
             idx = perm[b * config.batch_size:(b + 1) * config.batch_size]
             xb = xt[idx]
@@ -149,11 +152,19 @@ def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
             opt.zero_grad(set_to_none=True)
             loss = ((net(xb) - yt[idx]) ** 2).mean()
             loss.backward()
+            seen += float(loss.detach()) * len(idx)
+            curve.lr.append(float(sched.get_last_lr()[0]))
             opt.step()
             sched.step()
         net.eval()
         with torch.no_grad():
             val = float(((net(xv) - yv) ** 2).mean())
+        # the outputs are normalised to unit variance per column: R² ≈ 1 - MSE
+        curve.epoch.append(epoch)
+        curve.train_loss.append(seen / len(xt))
+        curve.val_loss.append(val)
+        curve.train_r2.append(1.0 - seen / len(xt))
+        curve.val_r2.append(1.0 - val)
         if val < best:
             best, best_epoch = val, epoch
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
@@ -180,7 +191,7 @@ def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
             return self.net(torch.matmul(w - x_mean, x_whiten)) * self.y_scale + self.y_mean
 
     return FittedTcn(Raw().eval(), parameter_count(net), best_epoch, best,
-                     round(time.perf_counter() - t0, 1))
+                     round(time.perf_counter() - t0, 1), curve)
 
 
 def tcn_predict(fitted: FittedTcn) -> Callable[[Trial], FloatArray]:
@@ -330,24 +341,25 @@ def train_tcn_history(data: Any, out_dir: Any, config: TrainConfig, *, name: str
 
     fitted = fit_tcn(tr, va, config, epochs=epochs, say=say if progress else None)
     path, sidecar = write_tcn_model(fitted, out_dir, name, dataset, split, te)
-    write_figures(path, te)
+    write_figures(path, te, fitted)
     return path, sidecar
 
 
-def write_figures(path: Any, test: list[Trial]) -> list[Any]:
-    """Fig. 7 (scans) and, when the test trials allow it, 8 (shapes) beside the model, the
-    ONNX model fed each test trial row by row; a Fig. 6 left by an earlier model of that name
-    is removed (this recipe keeps no per-epoch curve)."""
+def write_figures(path: Any, test: list[Trial], fitted: FittedTcn | None = None) -> list[Any]:
+    """Fig. 6 (training, when ``fitted`` has its curve), 7 (scans) and, when the test trials
+    allow it, 8 (shapes) beside the model, the ONNX model fed each test trial row by row."""
     from cdmsense.estimator.state import HistoryOnnxModel
     from cdmsense.training.evaluate import figure_data
-    from cdmsense.training.plots import plot_scans, plot_shapes
+    from cdmsense.training.plots import plot_scans, plot_shapes, plot_training
 
     name = path.stem
-    path.with_name(f"{name}.fig6.png").unlink(missing_ok=True)
+    out = []
+    if fitted is not None and fitted.history is not None and fitted.history.epoch:
+        out.append(plot_training(fitted.history, path.with_name(f"{name}.fig6.png"),
+                                 f"{name} (TCN, head width 128)", fitted.best_epoch))
     model = HistoryOnnxModel(path)
     scans, shapes = figure_data(test, "fast", model.predict_sequence)
     title = f"{name} (TCN) on its test trials ({len(test)}), fed row by row"
-    out = []
     if scans:
         out.append(plot_scans(scans, path.with_name(f"{name}.fig7.png"), title))
     if shapes:
