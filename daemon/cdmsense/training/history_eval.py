@@ -392,6 +392,25 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     }
 
 
+def retime(report: dict[str, Any], model_path: Path, fresh_data: Path, fast_path: Path | None,
+           calls: int) -> dict[str, Any]:
+    """The report with its timing (and the p99 target) measured again, accuracy untouched:
+    latency on a shared machine depends on its load, so it can be re-measured when quiet."""
+    history = HistoryOnnxModel(model_path)
+    if history.sidecar.raw["onnx_sha256"] != report["model"]["sha256"]:
+        raise SystemExit(f"{model_path} is not the model this report scored (sha256 differs)")
+    fast = OnnxModel(fast_path) if fast_path is not None else None
+    x = np.concatenate([t.inputs for t in load_dataset(fresh_data).trials])
+    times = timing(history, fast, x, calls)
+    p99 = times["rows"]["history (Estimator.note_seq + predict, as the stream calls it)"][
+        "p99_us"]
+    out = dict(report)
+    out["timing"] = times
+    out["targets"] = dict(report["targets"]) | {
+        "p99_us": {"target": TARGET_P99_US, "value": p99, "met": p99 <= TARGET_P99_US}}
+    return out
+
+
 def markdown(report: dict[str, Any]) -> str:
     """The accuracy table: per row class, each predictor's mean error and interval."""
     names = list(next(iter(report["by_class"].values()))["predictors"])
@@ -457,7 +476,7 @@ def targets_markdown(report: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/history.onnx"))
-    parser.add_argument("--train-data", type=Path, required=True,
+    parser.add_argument("--train-data", type=Path,
                         help="the mixed campaign the history model was trained on")
     parser.add_argument("--fresh", type=Path, required=True,
                         help="a fresh mixed-pattern campaign (another seed)")
@@ -467,8 +486,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-tcn", action="store_true", help="skip the TCN comparator")
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per row")
     parser.add_argument("--out", type=Path, help="write the report JSON here")
+    parser.add_argument("--retime", type=Path, metavar="REPORT",
+                        help="only measure the latency again into this report (written to "
+                             "--out, or back to REPORT); --train-data is then not read")
     args = parser.parse_args(argv)
     fast = args.fast if str(args.fast) and args.fast.is_file() else None
+    if args.retime is not None:
+        report = retime(json.loads(args.retime.read_text()), args.model, args.fresh, fast,
+                        args.calls)
+        (args.out or args.retime).write_text(json.dumps(report, indent=2) + "\n")
+        print(timing_markdown(report))
+        print()
+        print(targets_markdown(report))
+        return 0
+    if args.train_data is None:
+        parser.error("--train-data is required (except with --retime)")
     report = evaluate(args.model, args.train_data, args.fresh, fast, gru=not args.no_gru,
                       tcn=not args.no_tcn,
                       calls=args.calls)
