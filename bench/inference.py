@@ -20,8 +20,6 @@ import argparse
 import json
 import os
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +27,7 @@ import numpy as np
 
 from cdmsense.estimator import Estimator, OnnxModel
 from cdmsense.estimator.state import HistoryOnnxModel, load_model
-from cdmsense.estimator.timing import time_calls
+from cdmsense.estimator.timing import cpu_time_calls, time_calls
 
 PAPER_LATENCY_US = 1160.0
 REPO = Path(__file__).resolve().parents[1]
@@ -135,27 +133,6 @@ def _history_in_estimator(path: Path, x: np.ndarray, calls: int) -> dict[str, An
     t = time_calls(call, x, calls)
     return {"what": f"Estimator ({path.stem}: note_seq+predict)", "width": None,
             "precision": "", "outputs": None, **t}
-
-
-def cpu_time_calls(call: Callable[[float, float, float, float], object], inputs: np.ndarray,
-                   repeats: int, warmup: int = 200) -> dict[str, float]:
-    """As ``time_calls`` but the calling thread's CPU time (``time.thread_time_ns``): what
-    the call costs without the time the scheduler gave another process meanwhile. On a shared
-    machine the wall-clock p99 measures the load; this one measures the code."""
-    rows = [tuple(float(v) for v in r) for r in np.asarray(inputs).reshape(-1, 4)]
-    n = len(rows)
-    for i in range(warmup):
-        call(*rows[i % n])
-    out = np.empty(repeats, dtype=np.float64)
-    clock = time.thread_time_ns
-    for i in range(repeats):
-        a, b, c, d = rows[i % n]
-        t0 = clock()
-        call(a, b, c, d)
-        out[i] = (clock() - t0) / 1000.0
-    return {"p50_us": float(np.percentile(out, 50)), "p90_us": float(np.percentile(out, 90)),
-            "p99_us": float(np.percentile(out, 99)), "mean_us": float(out.mean()),
-            "calls": repeats}
 
 
 def daemon_paths_cpu(models_dir: Path, x: np.ndarray, calls: int) -> list[dict[str, Any]]:

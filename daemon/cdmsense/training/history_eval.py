@@ -11,12 +11,18 @@ trial of the fresh campaign (none of them seen in training):
   model's own training split (same trials, same seed): the comparison the target is about;
 * ``gru``: a small GRU over rows (hidden 32) feeding the same fast-size network, trained here on
   the same split, full trials as sequences — the learned-history alternative;
+* ``play``: when the shipped model is not the play features (it is the causal TCN,
+  :mod:`~cdmsense.training.history_tcn`), the play features trained here on the same split;
+* ``tcn``: when the shipped model is not the TCN, the TCN trained here on the same split;
 * ``fast``: the shipped stateless fast model (trained on the paper's loops), for reference;
 
 per row class (bending, straightening, the five rows after a reversal, partial-cycle trials,
 every row) with 95 % intervals by trial bootstrap, and the paired reduction of the history model
-against the stateless one (the same trials resampled for both). It times one estimate at a time
-on one thread, the state update included, against the stateless fast model in the same run.
+against the stateless one (the same trials resampled for both), and every predictor's paired
+change too. It splits the stateless models' residuals into what is constant per trial and what
+the readings' past could predict (:mod:`~cdmsense.training.history_residuals`). It times one
+estimate at a time on one thread, the state update included, against the stateless fast model in
+the same run, in wall-clock and thread CPU time (``--retime REPORT`` measures only that again).
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ import numpy.typing as npt
 
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.estimator.state import HistoryOnnxModel
-from cdmsense.estimator.timing import time_calls
+from cdmsense.estimator.timing import cpu_time_calls, time_calls
 from cdmsense.training.dataset import Split, Trial, load_dataset, targets_of
 from cdmsense.training.history import HISTORY_CONFIG
 from cdmsense.training.stats import BOOTSTRAP_SEED, CI_LEVEL
@@ -273,6 +279,13 @@ def timing(history: HistoryOnnxModel, fast: OnnxModel | None, x: FloatArray, cal
 
     rows["history (Estimator.note_seq + predict, as the stream calls it)"] = time_calls(
         daemon_call, x, calls)
+    # The same two daemon paths in the thread's CPU time: on a shared machine the wall-clock
+    # p99 measures its load (a preempted call), this measures the code.
+    rows["history (Estimator.note_seq + predict), thread CPU time"] = cpu_time_calls(
+        daemon_call, x, calls)
+    if fast is not None:
+        rows["fast (Estimator.predict, stateless), thread CPU time"] = cpu_time_calls(
+            lambda a, b, c, d: stateless.predict(a, b, c, d, 3), x, calls)
     history.reset()
     return {"rows": rows, "calls": calls, "threads": 1, "cpu_count": os.cpu_count(),
             "load_avg_1min": round(os.getloadavg()[0], 2)}
@@ -462,6 +475,9 @@ def targets_markdown(report: dict[str, Any]) -> str:
     red = t["straighten_reduction"]
     p99 = t["p99_us"]
     lo, hi = red["ci95"]
+    cpu_row = report["timing"]["rows"].get(
+        "history (Estimator.note_seq + predict), thread CPU time")
+    cpu = "" if cpu_row is None else f"; its thread CPU time p99 {cpu_row['p99_us']:.1f} µs"
     return "\n".join([
         "| target | measured | met |", "|---|---|---|",
         f"| straightening rows: the history model's error ≥ {100 * red['target']:.0f} % below "
@@ -469,7 +485,7 @@ def targets_markdown(report: dict[str, Any]) -> str:
         f"{-100 * red['value']:+.1f} % [{-100 * hi:+.1f}, {-100 * lo:+.1f}] | "
         f"{'yes' if red['met'] else '**no**'} |",
         f"| p99 per estimate in the daemon, one thread ≤ {p99['target']:.0f} µs | "
-        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}) | "
+        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}){cpu} | "
         f"{'yes' if p99['met'] else '**no**'} |"])
 
 
