@@ -206,26 +206,86 @@ def tcn_predict(fitted: FittedTcn) -> Callable[[Trial], FloatArray]:
     return predict
 
 
+def _conv_as_matrix(conv: Any, positions: int) -> tuple[Any, Any]:
+    """A kernel-2 "valid" Conv1d over ``positions`` as one dense map on the position-major
+    flattening (position, channel): ``(weight [(P-d)·C_out, P·C_in], bias [(P-d)·C_out])``."""
+    import torch
+
+    w = conv.weight.detach().double()  # [C_out, C_in, 2]
+    c_out, c_in, _ = w.shape
+    d = conv.dilation[0]
+    out_pos = positions - d
+    m = torch.zeros(out_pos * c_out, positions * c_in, dtype=torch.float64)
+    for p in range(out_pos):
+        rows = slice(p * c_out, (p + 1) * c_out)
+        m[rows, p * c_in:(p + 1) * c_in] = w[:, :, 0]
+        m[rows, (p + d) * c_in:(p + d + 1) * c_in] = w[:, :, 1]
+    return m, conv.bias.detach().double().repeat(out_pos)
+
+
 def step_module(fitted: FittedTcn, window: int = WINDOW) -> Any:
-    """The streaming graph: (reading, buffer) -> (joint, buffer shifted by one)."""
+    """The streaming graph: (reading, buffer) -> (joint, buffer shifted by one).
+
+    The same function as the windowed model, written for a graph with few nodes (each costs
+    the daemon ~0.5 µs an estimate): each "valid" convolution over the window is one dense
+    layer on the flattened buffer, the input whitening is folded into the first of them and
+    into the head's first layer, and the output scale into the last layer. The export check
+    (ONNX step by step against the windowed torch model) holds them equal.
+    """
     import torch
     from torch import nn
+
+    raw = fitted.module
+    net = raw.net
+    mean = raw.x_mean.detach().double()
+    wh_t = raw.x_whiten.detach().double().T  # z = (x - mean) @ Wh: z_col = Wh^T (x - mean)
+    layers = []
+    positions = window
+    for i, conv in enumerate(net.convs):
+        m, b = _conv_as_matrix(conv, positions)
+        if i == 0:  # fold the whitening of every position
+            block_diag: Any = torch.block_diag
+            block = block_diag(*([wh_t] * window))
+            b = b - m @ block @ mean.repeat(window)
+            m = m @ block
+        lin = nn.Linear(m.shape[1], m.shape[0])
+        with torch.no_grad():
+            lin.weight.copy_(m.float())
+            lin.bias.copy_(b.float())
+        layers.append(lin)
+        positions -= conv.dilation[0]
+    head = net.head
+    wi = head.inp.weight.detach().double()
+    wz = wi[:, :4] @ wh_t
+    inp = nn.Linear(wi.shape[1], wi.shape[0])
+    out = nn.Linear(head.out.in_features, head.out.out_features)
+    scale = raw.y_scale.detach().double()
+    with torch.no_grad():
+        inp.weight.copy_(torch.cat([wz, wi[:, 4:]], dim=1).float())
+        inp.bias.copy_((head.inp.bias.double() - wz @ mean).float())
+        out.weight.copy_((head.out.weight.double() * scale[:, None]).float())
+        out.bias.copy_((head.out.bias.double() * scale + raw.y_mean.double()).float())
 
     class TcnStep(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.inner = fitted.module
+            self.convs = nn.ModuleList(layers)
+            self.inp = inp
+            self.blocks = head.blocks
+            self.out = out
             self.past = window - 1
 
         def forward(self, x: Any, state: Any) -> tuple[Any, Any]:
             started = state[:, :1]
-            past = state[:, 1:].reshape(-1, self.past, 4)
+            past = state[:, 1:]
             # no history: the buffer is the first reading repeated (the training padding)
-            past = started.unsqueeze(2) * past + (1.0 - started.unsqueeze(2)) * x.unsqueeze(1)
-            seq = torch.cat([past, x.unsqueeze(1)], dim=1)
-            y = self.inner(seq)
-            shifted = seq[:, 1:, :].reshape(-1, 4 * self.past)
-            return y, torch.cat([torch.ones_like(started), shifted], dim=1)
+            past = past + (1.0 - started) * (x.repeat(1, self.past) - past)
+            flat = torch.cat([past, x], dim=1)  # the window, oldest first
+            h = flat
+            for layer in self.convs:
+                h = torch.relu(layer(h))
+            y = self.out(self.blocks(torch.relu(self.inp(torch.cat([x, h], dim=1)))))
+            return y, torch.cat([started.clamp(min=1.0), flat[:, 4:]], dim=1)
 
     return TcnStep().eval()
 
