@@ -44,9 +44,12 @@ def counter_onnx(width: int = WIDTH, state_out: str = "state_out") -> bytes:
 
 
 def write_counter(folder: Path, name: str = "history", *, data: bytes | None = None,
-                  width: int = WIDTH) -> Path:
+                  width: int = WIDTH, stride: Any = None) -> Path:
+    state: dict[str, Any] = {"input": "state_in", "output": "state_out", "width": width}
+    if stride is not None:
+        state["stride_samples"] = stride
     meta = {"variant": "fast", **sidecar_io("fast"),
-            "state": {"input": "state_in", "output": "state_out", "width": width},
+            "state": state,
             "architecture": {"width": 0, "precision": "fp32", "parameters": 0},
             "dataset": {"source": "test", "path": "-", "manifest_sha256": None}}
     return write_model(folder, name, data if data is not None else counter_onnx(), meta)
@@ -123,3 +126,23 @@ def test_a_stateless_model_ignores_seq_and_link_events(make_model: Any) -> None:
     est.on_link_event("lost")
     assert est.predict(1.0, 2.0, 3.0, 4.0, 1).joints[0].x_mm == 1.0
     assert est.status()["history_resets"] is None
+
+
+def test_a_stride_keeps_the_state_every_n_samples(tmp_path: Path) -> None:
+    """``state.stride_samples`` N: the state the graph returns is kept on every N-th call only
+    (a history trained over rows, stepped at the rows' pace), and over rows on every row."""
+    model = HistoryOnnxModel(write_counter(tmp_path, stride=3))
+    assert model.stride == 3
+    got = [float(model.predict_one(1, 2, 3, 4)[0]) for _ in range(7)]
+    # kept after calls 3 and 6: each answer is the kept count + 1
+    assert got == [1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 3.0]
+    model.reset()  # also restarts the count of calls
+    assert [float(model.predict_one(1, 2, 3, 4)[0]) for _ in range(3)] == [1.0, 1.0, 1.0]
+    assert model.predict_sequence(np.zeros((4, 4)))[:, 0].tolist() == [1.0, 2.0, 3.0, 4.0]
+    assert model.stride == 3
+
+
+@pytest.mark.parametrize("stride", [0, -1, 2.5, True, "20", 10001])
+def test_a_bad_stride_is_refused(tmp_path: Path, stride: Any) -> None:
+    with pytest.raises(ModelError, match="stride_samples"):
+        HistoryOnnxModel(write_counter(tmp_path, stride=stride))
