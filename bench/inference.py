@@ -156,7 +156,7 @@ def daemon_paths_cpu(models_dir: Path, x: np.ndarray, calls: int) -> list[dict[s
     for name, parts in results.items():
         merged = {k: float(np.mean([p[k] for p in parts])) for k in parts[0]}
         merged["calls"] = float(sum(p["calls"] for p in parts))
-        rows.append({"what": f"Estimator ({name}: note_seq+predict), CPU time", "width": None,
+        rows.append({"what": f"CPU time: Estimator ({name})", "width": None,
                      "precision": "", "outputs": None, **merged})
     return rows
 
