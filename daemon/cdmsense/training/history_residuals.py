@@ -74,7 +74,7 @@ def past_descriptors(x: FloatArray) -> FloatArray:
     cols = [direction, np.log1p(since), disp, amp, direction * amp]
     cols += [direction * np.exp(-since / tau) for tau in DECAY_ROWS]
     base = np.stack(cols, axis=1)
-    bend = (u - u.mean())[:, None] / 10.0 if n else u[:, None]
+    bend = u[:, None] / 10.0  # the present bend (not centred on the trial: that is the future)
     return np.concatenate([base, base * bend, np.ones((n, 1))], axis=1)
 
 
