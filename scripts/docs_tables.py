@@ -362,11 +362,21 @@ def table_history(kind: str) -> Callable[[], str]:
     """Issue 15 item 2: the history model against the stateless one (docs/data/history.json)."""
 
     def render() -> str:
-        from cdmsense.training.history_eval import markdown, targets_markdown, timing_markdown
+        from cdmsense.training.history_eval import (
+            markdown,
+            reductions_markdown,
+            targets_markdown,
+            timing_markdown,
+        )
+        from cdmsense.training.history_residuals import bins_markdown
+        from cdmsense.training.history_residuals import markdown as residuals_markdown
 
         report = _load("docs/data/history.json")
-        return {"accuracy": markdown, "timing": timing_markdown,
-                "targets": targets_markdown}[kind](report)
+        if kind in ("residuals", "residual-bins"):  # where the stateless error is
+            render = residuals_markdown if kind == "residuals" else bins_markdown
+            return render(report["residuals"])
+        return {"accuracy": markdown, "timing": timing_markdown, "targets": targets_markdown,
+                "reductions": reductions_markdown}[kind](report)
 
     return render
 
@@ -425,6 +435,9 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "history-accuracy": table_history("accuracy"),
     "history-timing": table_history("timing"),
     "history-targets": table_history("targets"),
+    "history-reductions": table_history("reductions"),
+    "history-residuals": table_history("residuals"),
+    "history-residual-bins": table_history("residual-bins"),
     "intervals": table_intervals("models/intervals.json"),
     "intervals-fresh30": table_intervals("docs/data/intervals-fresh30.json"),
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),

@@ -11,12 +11,18 @@ trial of the fresh campaign (none of them seen in training):
   model's own training split (same trials, same seed): the comparison the target is about;
 * ``gru``: a small GRU over rows (hidden 32) feeding the same fast-size network, trained here on
   the same split, full trials as sequences — the learned-history alternative;
+* ``play``: when the shipped model is not the play features (it is the causal TCN,
+  :mod:`~cdmsense.training.history_tcn`), the play features trained here on the same split;
+* ``tcn``: when the shipped model is not the TCN, the TCN trained here on the same split;
 * ``fast``: the shipped stateless fast model (trained on the paper's loops), for reference;
 
 per row class (bending, straightening, the five rows after a reversal, partial-cycle trials,
 every row) with 95 % intervals by trial bootstrap, and the paired reduction of the history model
-against the stateless one (the same trials resampled for both). It times one estimate at a time
-on one thread, the state update included, against the stateless fast model in the same run.
+against the stateless one (the same trials resampled for both), and every predictor's paired
+change too. It splits the stateless models' residuals into what is constant per trial and what
+the readings' past could predict (:mod:`~cdmsense.training.history_residuals`). It times one
+estimate at a time on one thread, the state update included, against the stateless fast model in
+the same run, in wall-clock and thread CPU time (``--retime REPORT`` measures only that again).
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ import numpy.typing as npt
 
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.estimator.state import HistoryOnnxModel
-from cdmsense.estimator.timing import time_calls
+from cdmsense.estimator.timing import cpu_time_calls, time_calls
 from cdmsense.training.dataset import Split, Trial, load_dataset, targets_of
 from cdmsense.training.history import HISTORY_CONFIG
 from cdmsense.training.stats import BOOTSTRAP_SEED, CI_LEVEL
@@ -134,6 +140,15 @@ def class_summary(errors: dict[str, list[FloatArray]], masks: list[npt.NDArray[n
         red = 1.0 - boot["history"] / boot["stateless"]
         lo, hi = np.quantile(red, [alpha, 1 - alpha])
         out["reduction_vs_stateless"] = {"value": 1.0 - h / s, "ci95": [float(lo), float(hi)]}
+        # every other predictor's paired change too (the same resampled trials)
+        out["reductions_vs_stateless"] = {}
+        for name in errors:
+            if name == "stateless":
+                continue
+            value = 1.0 - out["predictors"][name]["mean_mm"] / s
+            lo, hi = np.quantile(1.0 - boot[name] / boot["stateless"], [alpha, 1 - alpha])
+            out["reductions_vs_stateless"][name] = {"value": value,
+                                                    "ci95": [float(lo), float(hi)]}
     return out
 
 
@@ -264,6 +279,13 @@ def timing(history: HistoryOnnxModel, fast: OnnxModel | None, x: FloatArray, cal
 
     rows["history (Estimator.note_seq + predict, as the stream calls it)"] = time_calls(
         daemon_call, x, calls)
+    # The same two daemon paths in the thread's CPU time: on a shared machine the wall-clock
+    # p99 measures its load (a preempted call), this measures the code.
+    rows["history (Estimator.note_seq + predict), thread CPU time"] = cpu_time_calls(
+        daemon_call, x, calls)
+    if fast is not None:
+        rows["fast (Estimator.predict, stateless), thread CPU time"] = cpu_time_calls(
+            lambda a, b, c, d: stateless.predict(a, b, c, d, 3), x, calls)
     history.reset()
     return {"rows": rows, "calls": calls, "threads": 1, "cpu_count": os.cpu_count(),
             "load_avg_1min": round(os.getloadavg()[0], 2)}
@@ -273,7 +295,8 @@ def timing(history: HistoryOnnxModel, fast: OnnxModel | None, x: FloatArray, cal
 
 
 def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Path | None,
-             *, gru: bool = True, calls: int = 20000, progress: bool = True) -> dict[str, Any]:
+             *, gru: bool = True, tcn: bool = True, calls: int = 20000,
+             progress: bool = True) -> dict[str, Any]:
     t0 = time.perf_counter()
     history = HistoryOnnxModel(model_path)
     sc = history.sidecar.raw
@@ -298,6 +321,17 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     if gru:
         say("training the GRU comparator")
         predictors["gru"] = train_gru(tr, va, cfg)
+    shipped_kind = sc.get("history", {}).get("kind", "play")
+    if shipped_kind != "play":  # the play features, as shipped before the TCN
+        from cdmsense.training.history_features import PLAY_WIDTHS, SIGNALS
+
+        say("training the play-feature comparator")
+        predictors["play"] = train_play_variant(tr, va, cfg, SIGNALS, PLAY_WIDTHS)
+    if tcn and shipped_kind != "tcn":
+        from cdmsense.training.history_tcn import fit_tcn, tcn_predict
+
+        say("training the TCN comparator")
+        predictors["tcn"] = tcn_predict(fit_tcn(tr, va, cfg, say=say))
     fast = OnnxModel(fast_path) if fast_path is not None else None
     if fast is not None:
         predictors["fast"] = lambda t: fast.predict(t.inputs)
@@ -315,6 +349,11 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     patterns = sorted({t.pattern or "?" for t in trials})
     by_pattern = {p: class_summary(errors, [np.full(t.rows, (t.pattern or "?") == p)
                                             for t in trials], sections) for p in patterns}
+    from cdmsense.training.history_residuals import analyse
+
+    say("where the stateless errors are (residual analysis)")
+    residuals = {"analyses": [analyse(trials, predictors[n], n)
+                              for n in ("stateless", "fast") if n in predictors]}
     x_time = np.concatenate([t.inputs for t in trials])
     say("timing")
     times = timing(history, fast, x_time, calls)
@@ -332,14 +371,21 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
                         "hysteresis, sensor and rack models), not of a rig",
         "predictors": {
             "history": "shipped models/history.onnx: "
-                       + ", ".join(sc["history"]["features"])
+                       + (", ".join(sc["history"]["features"]) if "features" in sc["history"]
+                          else str(sc["architecture"]["type"]))
                        + " + the width-128 network, ONNX step by step",
+            "play": "one play on E_R-E_L (0.05 SD) + the width-128 network (the history "
+                    "model shipped before the TCN), same split",
             "stateless": "the same network and recipe without the features, same split",
             "play-wide": f"ablation: plays on {', '.join(WIDE_SIGNALS)} at half-widths "
                          f"{WIDE_WIDTHS} SD, same recipe and split",
             "gru": f"GRU (hidden {GRU_HIDDEN}) over rows + the width-128 network, same split",
+            "tcn": "causal TCN (kernel 2, dilations 1, 2, 4: 8 rows; 32 channels) + the "
+                   "width-128 network, same split (training/history_tcn.py)",
             "fast": "shipped models/fast.onnx (stateless, trained on the paper's loops)",
-        } | ({} if gru else {"gru": None}),
+        } | ({} if gru else {"gru": None}) | ({} if tcn and shipped_kind != "tcn"
+                                              else {"tcn": None})
+        | ({"play": None} if shipped_kind == "play" else {}),
         "classes": {"straighten": "rows while the tendon target falls",
                     "bend": "rows while it rises (or holds after rising)",
                     "after_reversal": f"the {AFTER_REVERSAL_ROWS} rows from each change of the "
@@ -348,6 +394,7 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
                     "all": "every row"},
         "by_class": by_class,
         "by_pattern": by_pattern,
+        "residuals": residuals,
         "timing": times,
         "targets": {
             "straighten_reduction": {"target": TARGET_REDUCTION, "value": straight["value"],
@@ -356,6 +403,25 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
             "p99_us": {"target": TARGET_P99_US, "value": p99, "met": p99 <= TARGET_P99_US}},
         "seconds": round(time.perf_counter() - t0, 1),
     }
+
+
+def retime(report: dict[str, Any], model_path: Path, fresh_data: Path, fast_path: Path | None,
+           calls: int) -> dict[str, Any]:
+    """The report with its timing (and the p99 target) measured again, accuracy untouched:
+    latency on a shared machine depends on its load, so it can be re-measured when quiet."""
+    history = HistoryOnnxModel(model_path)
+    if history.sidecar.raw["onnx_sha256"] != report["model"]["sha256"]:
+        raise SystemExit(f"{model_path} is not the model this report scored (sha256 differs)")
+    fast = OnnxModel(fast_path) if fast_path is not None else None
+    x = np.concatenate([t.inputs for t in load_dataset(fresh_data).trials])
+    times = timing(history, fast, x, calls)
+    p99 = times["rows"]["history (Estimator.note_seq + predict, as the stream calls it)"][
+        "p99_us"]
+    out = dict(report)
+    out["timing"] = times
+    out["targets"] = dict(report["targets"]) | {
+        "p99_us": {"target": TARGET_P99_US, "value": p99, "met": p99 <= TARGET_P99_US}}
+    return out
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -378,6 +444,23 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def reductions_markdown(report: dict[str, Any]) -> str:
+    """Every predictor's paired change against the stateless network, per row class
+    (negative = lower error than stateless; 95 % interval over trials)."""
+    first = next(iter(report["by_class"].values()))
+    names = list(first.get("reductions_vs_stateless", {}))
+    lines = ["| rows | " + " | ".join(f"{n} vs stateless" for n in names) + " |",
+             "|" + "---|" * (len(names) + 1)]
+    for cls, s in report["by_class"].items():
+        red = s.get("reductions_vs_stateless")
+        if not s.get("n_rows") or not red:
+            continue
+        cells = [f"{-100 * red[n]['value']:+.1f} % [{-100 * red[n]['ci95'][1]:+.1f}, "
+                 f"{-100 * red[n]['ci95'][0]:+.1f}]" for n in names]
+        lines.append(f"| {cls} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def timing_markdown(report: dict[str, Any]) -> str:
     t = report["timing"]
     lines = ["| one estimate, one thread | p50 (µs) | p99 (µs) |", "|---|---|---|"]
@@ -392,6 +475,9 @@ def targets_markdown(report: dict[str, Any]) -> str:
     red = t["straighten_reduction"]
     p99 = t["p99_us"]
     lo, hi = red["ci95"]
+    cpu_row = report["timing"]["rows"].get(
+        "history (Estimator.note_seq + predict), thread CPU time")
+    cpu = "" if cpu_row is None else f"; its thread CPU time p99 {cpu_row['p99_us']:.1f} µs"
     return "\n".join([
         "| target | measured | met |", "|---|---|---|",
         f"| straightening rows: the history model's error ≥ {100 * red['target']:.0f} % below "
@@ -399,25 +485,40 @@ def targets_markdown(report: dict[str, Any]) -> str:
         f"{-100 * red['value']:+.1f} % [{-100 * hi:+.1f}, {-100 * lo:+.1f}] | "
         f"{'yes' if red['met'] else '**no**'} |",
         f"| p99 per estimate in the daemon, one thread ≤ {p99['target']:.0f} µs | "
-        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}) | "
+        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}){cpu} | "
         f"{'yes' if p99['met'] else '**no**'} |"])
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/history.onnx"))
-    parser.add_argument("--train-data", type=Path, required=True,
+    parser.add_argument("--train-data", type=Path,
                         help="the mixed campaign the history model was trained on")
     parser.add_argument("--fresh", type=Path, required=True,
                         help="a fresh mixed-pattern campaign (another seed)")
     parser.add_argument("--fast", type=Path, default=Path("models/fast.onnx"),
                         help="the shipped stateless model for reference ('' for none)")
     parser.add_argument("--no-gru", action="store_true", help="skip the GRU comparator")
+    parser.add_argument("--no-tcn", action="store_true", help="skip the TCN comparator")
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per row")
     parser.add_argument("--out", type=Path, help="write the report JSON here")
+    parser.add_argument("--retime", type=Path, metavar="REPORT",
+                        help="only measure the latency again into this report (written to "
+                             "--out, or back to REPORT); --train-data is then not read")
     args = parser.parse_args(argv)
     fast = args.fast if str(args.fast) and args.fast.is_file() else None
+    if args.retime is not None:
+        report = retime(json.loads(args.retime.read_text()), args.model, args.fresh, fast,
+                        args.calls)
+        (args.out or args.retime).write_text(json.dumps(report, indent=2) + "\n")
+        print(timing_markdown(report))
+        print()
+        print(targets_markdown(report))
+        return 0
+    if args.train_data is None:
+        parser.error("--train-data is required (except with --retime)")
     report = evaluate(args.model, args.train_data, args.fresh, fast, gru=not args.no_gru,
+                      tcn=not args.no_tcn,
                       calls=args.calls)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -425,6 +526,13 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown(report))
     print()
     print(timing_markdown(report))
+    from cdmsense.training.history_residuals import bins_markdown
+    from cdmsense.training.history_residuals import markdown as residuals_markdown
+
+    print()
+    print(residuals_markdown(report["residuals"]))
+    print()
+    print(bins_markdown(report["residuals"]))
     return 0
 
 
