@@ -11,9 +11,8 @@ import time
 import pytest
 from playwright.async_api import Browser, expect
 
+from support.browser import Console, open_dashboard, rest
 from support.daemon import DaemonProcess
-
-from .conftest import Console, open_dashboard, rest
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 

@@ -22,9 +22,8 @@ import httpx
 import pytest
 from playwright.async_api import Browser
 
+from support.browser import DOCS_IMG, Console, open_dashboard, rest, rig_ready
 from support.daemon import DaemonProcess, running_daemon, wait_until
-
-from .conftest import DOCS_IMG, Console, open_dashboard, rest, rig_ready
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
