@@ -88,10 +88,13 @@ async def test_a_scan_fuses_five_joints_and_the_e_stop_ends_it_for_good(
     # Each scan joint carries its 90 % radius (the filter's covariance times the shipped
     # reading model's calibrated per-joint scale), wider at the tip than at the base. This twin
     # runs 100x: a stop takes ~100 s of twin time, over which the filter lets the held shape
-    # drift, so the radii are wider than at the rig's pace, and hold the fused joints' errors.
+    # drift, so the radii are wider than at the rig's pace.
     r90 = np.array([j["r90_mm"] for j in frame["joints"]])
     assert np.all(np.isfinite(r90)) and np.all(r90 > 0) and r90[4] > r90[0], r90
-    assert np.all(err <= r90), (err, r90)
+    # A 90 % interval leaves one joint in ten outside it, so one frame's five joints are not
+    # all inside (coverage is measured over trials in docs/data/scan-intervals.json); here most
+    # joints are inside and none is far out.
+    assert np.sum(err <= r90) >= 3 and np.all(err <= 2.0 * r90), (err, r90)
     # E-stop: the scan ends at once, the racks stop and stay.
     assert (await client.post("/api/rig/stop")).status_code == 200
     ended = await until(client, "/api/scan", lambda s: s["state"] == "idle", 10.0)
