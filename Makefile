@@ -54,8 +54,24 @@ lint: $(VENV)/.dev-installed ## ruff, import layers, hadolint
 typecheck: $(VENV)/.dev-installed ## mypy --strict on the package
 	$(BIN)/mypy
 
-pytest: $(VENV)/.dev-installed
-	$(BIN)/pytest
+# Most tests wait on real time (twin sample rates, settle times, daemons starting), so the bulk
+# runs on PYTEST_WORKERS xdist processes, a test file to a worker (a module's daemon or browser
+# starts once); the `serial` tests (wall-clock bounds, rates, firmware on simavr) run after it,
+# alone, as they are timed. Both stages run even when the first fails; then
+# scripts/check_test_split.py checks that together they ran every collected test exactly once.
+PYTEST_WORKERS ?= 2
+SPLIT_DIR := .pytest-split
+
+pytest: $(VENV)/.dev-installed ## every test: the bulk on 2 workers, then the serial ones alone
+	@rm -rf $(SPLIT_DIR)
+	@status=0; \
+	echo "== pytest, stage 1 of 2: -m 'not serial' on $(PYTEST_WORKERS) workers"; \
+	CDMSENSE_TEST_SPLIT=$(SPLIT_DIR)/parallel $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile \
+	  -m "not serial" || status=$$?; \
+	echo "== pytest, stage 2 of 2: -m serial, one process"; \
+	CDMSENSE_TEST_SPLIT=$(SPLIT_DIR)/serial $(BIN)/pytest -p no:xdist -m serial || status=$$?; \
+	$(BIN)/python scripts/check_test_split.py $(SPLIT_DIR) || status=$$?; \
+	exit $$status
 
 fast: $(VENV)/.dev-installed ## the tests without the slow end-to-end ones
 	$(BIN)/pytest -m "not slow"

@@ -22,3 +22,8 @@ async def _no_leaked_tasks() -> AsyncIterator[None]:
     for task in leftovers:
         task.cancel()
     pytest.fail(f"test left {len(leftovers)} task(s) running: {names}")
+
+
+# `make pytest` splits the suite in two invocations; this records what each ran (a no-op
+# unless CDMSENSE_TEST_SPLIT is set).
+pytest_plugins = ("support.split_record",)

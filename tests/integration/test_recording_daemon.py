@@ -13,7 +13,6 @@ import base64
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -28,6 +27,7 @@ from mcap.reader import make_reader
 from support.daemon import running_daemon, start_daemon, wait_until
 from support.foxglove_client import Capture, capture
 from support.layout import layout_topics, panel_ids
+from support.ports import free_port
 
 pytestmark = pytest.mark.slow
 
@@ -36,12 +36,6 @@ SPEC = {"section": 3, "direction": "positive", "max_steps": 40, "increment": 10,
 ROWS = 9  # 0..40 by 10 (5) and back 30..0 (4)
 MM_PER_COUNT = 0.02
 SENSOR_KEYS = ("E_L", "E_R", "R_L", "R_R", "E_L_sd", "E_R_sd", "R_L_sd", "R_R_sd", "n_samples")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

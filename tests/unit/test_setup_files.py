@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+
+from support.ports import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 VENV = Path(sys.prefix)
@@ -52,12 +53,6 @@ def test_make_run_takes_the_daemons_own_environment() -> None:
 def test_make_run_prefers_the_make_variable_when_both_are_given() -> None:
     assert "--port 9002" in make_run_line("PORT=9002", CDMSENSE_PORT="9001")
     assert "--port 9003" in make_run_line(PORT="9003", CDMSENSE_PORT="9001")  # PORT=... make run
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.mark.slow
