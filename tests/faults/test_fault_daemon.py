@@ -161,6 +161,7 @@ async def count_frames(url: str, seconds: float) -> list[int]:
         return seqs
 
 
+@pytest.mark.serial
 def test_a_stalled_shape_client_never_slows_the_others_or_grows_the_daemon(
         tmp_path: Path) -> None:
     with running_daemon(tmp_path, "--rig", "sim", "--sample-rate", "200") as daemon, \

@@ -137,6 +137,7 @@ async def test_a_firmware_reset_mid_trial_on_a_pty_redoes_the_step_it_was_on(
     assert_rows_match(rows, reference, adc_tol=ADC_TOL)
 
 
+@pytest.mark.serial
 @pytest.mark.slow
 async def test_a_silent_host_trips_the_firmware_watchdog_which_stops_the_actuators(
         tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ import pytest
 
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.serial]
 
 URL = "/api/calibration/camera/upload"
 GIB_KB = 1024 * 1024

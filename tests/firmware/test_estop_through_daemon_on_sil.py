@@ -20,7 +20,7 @@ import pytest
 from support.daemon import DaemonProcess, running_daemon
 from support.firmware_sil import SilRig, TwinPhysics
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.serial]
 
 BASE = {"section": 1, "direction": "positive", "increment": 10, "settle_s": 0.05,
         "samples_per_step": 2, "frames_per_step": 0}

@@ -10,6 +10,8 @@ import pytest
 from cdmsense import protocol as proto
 from support.firmware_sil import F_CPU_HZ, HostLink, SilRig, StandIn, TwinPhysics
 
+pytestmark = pytest.mark.serial
+
 
 def is_ack(ident: int) -> object:
     return lambda m: isinstance(m, proto.Ack) and m.id == ident

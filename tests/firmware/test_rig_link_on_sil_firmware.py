@@ -13,6 +13,8 @@ from cdmsense.rig.link import LinkTiming, RigLink
 from cdmsense.rig.serial_port import SerialPortOpener
 from support.firmware_sil import SilRig
 
+pytestmark = pytest.mark.serial
+
 TIMING = LinkTiming(backoff_initial_s=0.05, backoff_max_s=0.5)
 
 

@@ -19,6 +19,8 @@ import pytest
 from support.daemon import DaemonProcess, running_daemon
 from support.firmware_sil import SilRig, TwinPhysics
 
+pytestmark = pytest.mark.serial
+
 SECTION = 1
 SPEC = {
     "section": SECTION,

@@ -24,6 +24,7 @@ def status(client: httpx.Client) -> dict:  # type: ignore[type-arg]
     return response.json()  # type: ignore[no-any-return]
 
 
+@pytest.mark.serial
 def test_health_status_move_and_rate(tmp_path: Path) -> None:
     with running_daemon(tmp_path, "--rig", "sim") as daemon, daemon.client() as client:
         assert client.get("/api/health").json()["status"] == "ok"

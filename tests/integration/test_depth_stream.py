@@ -62,6 +62,7 @@ async def frames_between(daemon: DaemonProcess, seconds: float, after_s: float =
     return out
 
 
+@pytest.mark.serial
 async def test_the_depth_model_answers_between_sections(tmp_path: Path) -> None:
     model = MODELS / "depth.onnx"
     with running_daemon(tmp_path, "--rig", "sim", "--camera", "none", "--model",

@@ -17,6 +17,8 @@ from cdmsense.sim.params import TwinParams
 from cdmsense.sim.pty import PtyTwin
 from cdmsense.sim.service import build_pty_twin
 
+pytestmark = pytest.mark.serial
+
 TIMING = LinkTiming(backoff_initial_s=0.05, backoff_max_s=0.5)
 
 

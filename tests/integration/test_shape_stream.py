@@ -46,6 +46,7 @@ async def collect(url: str, seconds: float, warmup_s: float = 0.0, **kw: Any
     return frames
 
 
+@pytest.mark.serial
 async def test_frames_follow_the_samples_with_the_design_schema(tmp_path: Path) -> None:
     with running_daemon(tmp_path, "--rig", "sim") as daemon, daemon.client() as client:
         assert wait_until(lambda: connected(client), 10)
@@ -62,6 +63,7 @@ async def test_frames_follow_the_samples_with_the_design_schema(tmp_path: Path) 
         assert state["stream"]["frames"] > 0 and state["latest"]["type"] == "shape"
 
 
+@pytest.mark.serial
 async def test_many_clients_a_stalled_one_and_max_hz(tmp_path: Path) -> None:
     with running_daemon(tmp_path, "--rig", "sim") as daemon, daemon.client() as client:
         assert wait_until(lambda: connected(client), 10)

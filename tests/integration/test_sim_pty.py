@@ -53,6 +53,7 @@ def read_lines(ser: serial.Serial, seconds: float, until: p.DeviceMessage | None
     return got
 
 
+@pytest.mark.serial
 async def test_hello_and_samples_at_20_hz_then_move_ack_done(tmp_path: Path) -> None:
     link = tmp_path / "rig.tty"
     async with running_twin(link) as twin:

@@ -102,6 +102,7 @@ def _post_raw(port: int, path: str, body: bytes, token: str, *, chunked: bool) -
     return answer
 
 
+@pytest.mark.serial
 def test_health_answers_within_100_ms_while_oversized_bodies_are_refused(
         daemon: DaemonProcess) -> None:
     wide = ("{" + ",".join(f'"k{i:07d}":0' for i in range(200_000)) + "}").encode()  # 2.6 MB

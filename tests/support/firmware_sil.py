@@ -14,6 +14,7 @@ reader thread owns the harness's stdout, the test's thread owns the serial port.
 
 from __future__ import annotations
 
+import fcntl
 import math
 import shutil
 import subprocess
@@ -61,8 +62,14 @@ _build_lock = threading.Lock()
 
 
 def build(*variants: str) -> None:
-    """``make`` the harness and the firmware variants (incremental: quick when up to date)."""
-    with _build_lock:
+    """``make`` the harness and the firmware variants (incremental: quick when up to date).
+
+    The build directories are shared: a file lock keeps two pytest processes (xdist workers)
+    from running ``make`` in them at once, the thread lock two threads of one process."""
+    lock_file = FIRMWARE_DIR / "build" / ".pytest-build.lock"
+    lock_file.parent.mkdir(parents=True, exist_ok=True)
+    with _build_lock, lock_file.open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
         targets = [["-C", str(FIRMWARE_DIR / "sil")]]
         targets += [["-C", str(FIRMWARE_DIR), f"VARIANT={v}"] for v in variants]
         for args in targets:
