@@ -6,6 +6,13 @@ import asyncio
 from collections.abc import AsyncIterator
 
 import pytest
+from hypothesis import settings
+
+# No per-example wall-clock deadline (Hypothesis' default is 200 ms): the suite runs on two
+# xdist workers of a shared 2-core machine, where a stall says nothing about the code. What a
+# property asserts stays; a test that wants a deadline sets its own with @settings.
+settings.register_profile("cdmsense", deadline=None)
+settings.load_profile("cdmsense")
 
 
 @pytest.fixture(autouse=True)
