@@ -374,7 +374,9 @@ async def test_sim_dataset_writes_the_archive_and_its_csvs(tmp_path: Path) -> No
     spec = CampaignSpec(sections=[1, 5], repeats=1, direction="both", max_steps=40,
                         settle_s=0.2, samples_per_step=4, frames_per_step=3)
     out = tmp_path / "dataset"
-    archive = await sim_dataset(out, 11, spec, time_scale=SCALE)
+    # Bounded, inside pytest-timeout (120 s): under a heavy load this once hung for 25 min and
+    # neither pytest-timeout nor SIGINT ended it; now it fails here with a TimeoutError.
+    archive = await sim_dataset(out, 11, spec, time_scale=SCALE, timeout_s=110)
     assert archive == out / "cdmsense-dataset-seed11.zip" and archive.is_file()
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["twin"]["params"]["seed"] == 11 and manifest["rig"]["kind"] == "digital twin"
