@@ -6,6 +6,13 @@ import asyncio
 from collections.abc import AsyncIterator
 
 import pytest
+from hypothesis import settings
+
+# No per-example wall-clock deadline (Hypothesis' default is 200 ms): the suite runs on two
+# xdist workers of a shared 2-core machine, where a stall says nothing about the code. What a
+# property asserts stays; a test that wants a deadline sets its own with @settings.
+settings.register_profile("cdmsense", deadline=None)
+settings.load_profile("cdmsense")
 
 
 @pytest.fixture(autouse=True)
@@ -22,3 +29,8 @@ async def _no_leaked_tasks() -> AsyncIterator[None]:
     for task in leftovers:
         task.cancel()
     pytest.fail(f"test left {len(leftovers)} task(s) running: {names}")
+
+
+# `make pytest` splits the suite in two invocations; this records what each ran (a no-op
+# unless CDMSENSE_TEST_SPLIT is set).
+pytest_plugins = ("support.split_record",)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ import httpx
 from playwright.async_api import Browser, ConsoleMessage, Page
 
 from support.daemon import DaemonProcess
+from support.ports import free_port as free_port  # a port of this worker's slice
 
 CHROMIUM = os.environ.get("CDMSENSE_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
@@ -22,12 +22,6 @@ DOCS_IMG = REPO / "docs" / "img"
 
 def chromium_present() -> bool:
     return os.path.exists(CHROMIUM) or shutil.which("chromium") is not None
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def rig_ready(daemon: DaemonProcess) -> bool:
