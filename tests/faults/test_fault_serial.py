@@ -86,6 +86,7 @@ async def test_garbage_and_bad_crc_lines_through_a_whole_trial(tmp_path: Path) -
     assert_rows_match(rows, reference, adc_tol=ADC_TOL)
 
 
+@pytest.mark.serial  # a 50x twin clock: a worker beside it drops UART bytes (a seq gap)
 async def test_a_firmware_reset_mid_trial_on_a_pty_redoes_the_step_it_was_on(
         tmp_path: Path) -> None:
     reference = await clean_rows(tmp_path / "clean")

@@ -68,6 +68,9 @@ def test_a_running_trial_s_recording_downloads_whole(tmp_path: Path) -> None:
     assert len(got) >= 6, "too few downloads while the trial ran"
     for entry in got:
         assert not isinstance(entry, str)
-        status, announced, length, messages = entry
-        assert status == 200 and announced == length and messages > 0, entry
+        status, announced, length, _messages = entry
+        assert status == 200 and announced == length, entry
+    # A download before the writer's first chunk reached the disk holds the header alone; the
+    # later ones carry the trial's messages.
+    assert any(not isinstance(e, str) and e[3] > 0 for e in got), got
     assert "Exception in ASGI application" not in log
