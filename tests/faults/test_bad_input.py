@@ -142,6 +142,19 @@ async def test_bad_ids_and_queries_are_4xx(client: httpx.AsyncClient) -> None:
     ("/api/rig/move", {"actuator": "A", "target": 10, "timeout_s": "5"}, "timeout_s"),
     ("/api/rig/rate", {"hz": True}, "hz"),
     ("/api/rig/slide", {"side": "L", "target": 10, "wait": "true"}, "wait"),
+    # Fields added since (depths, patterns, scan, SLIDE's and HOME's waits, replay control).
+    ("/api/rig/slide", {"side": "L", "target": 10, "timeout_s": "5"}, "timeout_s"),
+    ("/api/rig/home", {"side": "B", "timeout_s": True}, "timeout_s"),
+    ("/api/scan/start", {"sweeps": "2"}, "sweeps"),
+    ("/api/trials", {"section": 1, "pattern_seed": "3"}, "pattern_seed"),
+    ("/api/trials", {"section": 1, "pattern_seed": True}, "pattern_seed"),
+    ("/api/trials", {"section": 1, "depth_offset_mm": "0.5"}, "depth_offset_mm"),
+    ("/api/trials", {"depth_mm": "30"}, "depth_mm"),
+    ("/api/campaigns", {"depth_jitter_mm": True}, "depth_jitter_mm"),
+    ("/api/campaigns", {"pattern_seed": "1"}, "pattern_seed"),
+    ("/api/campaigns", {"depths": ["30", 40]}, "depths"),
+    ("/api/replay", {"paused": "yes"}, "paused"),
+    ("/api/replay", {"speed": "2"}, "speed"),
 ])
 async def test_strings_and_booleans_are_never_read_as_numbers(
         client: httpx.AsyncClient, path: str, body: dict[str, Any], field: str) -> None:

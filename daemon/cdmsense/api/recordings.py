@@ -11,6 +11,7 @@ from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.api.types import JsonBool, JsonFloat
 from cdmsense.export.parquet import (
     ParquetUnavailable,
     parquet_bytes,
@@ -32,10 +33,10 @@ class ReplayControl(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    paused: bool | None = None
-    position_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+    paused: JsonBool | None = None
+    position_s: Annotated[JsonFloat, Field(ge=0, allow_inf_nan=False)] | None = Field(
         None, description="seconds from the recording's start")
-    speed: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] | None = Field(
+    speed: Annotated[JsonFloat, Field(gt=0, le=100, allow_inf_nan=False)] | None = Field(
         None, description="playback speed, 1 = real time")
 
 

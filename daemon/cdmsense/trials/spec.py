@@ -49,7 +49,7 @@ MAX_DEPTH_MM = CDM_LENGTH_MM
 # ``depths: uniform`` draws over the body's marked range: joint 1's depth .. joint 5's, where
 # the camera's joints label the body's point at the sensors' depth.
 UNIFORM_DEPTH_RANGE_MM = (SECTION_DEPTHS_MM[0], SECTION_DEPTHS_MM[-1])
-DepthMm = Annotated[float, Field(ge=MIN_DEPTH_MM, le=MAX_DEPTH_MM, allow_inf_nan=False)]
+DepthMm = Annotated[JsonFloat, Field(ge=MIN_DEPTH_MM, le=MAX_DEPTH_MM, allow_inf_nan=False)]
 
 
 def nearest_section(depth_mm: float) -> int:
@@ -80,7 +80,7 @@ class StepParams(BaseModel):
         "paper", description="tendon motion: paper (0..max..0), partial (partial cycles), "
         "reversals (at random depths), holds (the loop with holds), scan (bend held, racks "
         "sweep the depth range); mixed (campaigns only)")
-    pattern_seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = Field(
+    pattern_seed: Annotated[JsonInt, Field(ge=0, le=2**31 - 1)] = Field(
         0, description="seed of the random depths of partial, reversals and holds")
 
     @field_validator("max_steps")
@@ -119,7 +119,7 @@ class TrialSpec(StepParams):
         description="the CDM section (1 proximal .. 5 distal) the RFS slides to; with "
         "depth_mm it may be left out (then the section nearest that depth, a label only)")
     label: Annotated[str, Field(max_length=200)] = ""
-    depth_offset_mm: Annotated[float, Field(ge=-5, le=5, allow_inf_nan=False)] = Field(
+    depth_offset_mm: Annotated[JsonFloat, Field(ge=-5, le=5, allow_inf_nan=False)] = Field(
         0.0, description="place the RFS this far beyond the section's depth, mm (-5..5); the "
         "rows are then labelled by arc length, the body's point at the sensors' depth")
     depth_mm: DepthMm | None = Field(
@@ -176,7 +176,7 @@ class CampaignSpec(StepParams):
         3, description="passes over the sections")
     trials: Annotated[list[TrialSpec] | None, Field(min_length=1, max_length=200)] = Field(
         None, description="explicit trials; overrides sections/repeats and the step parameters")
-    depth_jitter_mm: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] = Field(
+    depth_jitter_mm: Annotated[JsonFloat, Field(ge=0, le=5, allow_inf_nan=False)] = Field(
         0.0, description="place each trial's RFS up to this far (uniform, mm) from its "
         "section's depth (arc-length labels teach a model the window around a section)")
     depths: Literal["sections", "uniform"] | Annotated[
