@@ -89,7 +89,8 @@ export class TrialsPanel {
       const created = await post("/api/trials", spec);
       showFieldErrors(this.form, {});
       const q = created.queue;
-      if (q && (q.running != null || (q.position ?? 1) > 1)) {
+      if (q && (q.running != null || (q.position ?? 1) > 1
+                || (q.waiting_for && q.waiting_for !== "starting now"))) {
         // It waits: say so, and keep showing the trial that runs.
         const text = `Trial ${created.id} queued (position ${q.position ?? "?"}): it waits ${q.waiting_for}.`;
         this.message(text, "info");

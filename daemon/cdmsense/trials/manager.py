@@ -121,6 +121,7 @@ class TrialManager:
                                   estop=self.estop)
         self.estop.subscribe(self._on_estop)
         self._manual_in_flight = 0
+        self._manual_commands: list[str] = []  # what holds the queue, for its waiting_for
         self._wake = asyncio.Event()
         self._active: TrialControl | None = None
         self._worker: asyncio.Task[None] | None = None
@@ -371,10 +372,12 @@ class TrialManager:
             raise RigBusy(f"{command} refused: {owner}; abort it or wait until it ends (STOP is "
                           "always accepted)")
         self._manual_in_flight += 1
+        self._manual_commands.append(command)
         try:
             yield
         finally:
             self._manual_in_flight -= 1
+            self._manual_commands.remove(command)
             if not self._manual_in_flight:
                 self._wake.set()
 
@@ -567,7 +570,9 @@ class TrialManager:
         for t in [*runnable, *held]:
             position = runnable.index(t) + 1 if t in runnable else None
             why = waiting_for(t, position, paused_campaigns=paused_campaigns, active=active,
-                              estop_latched=self.estop.engaged)
+                              estop_latched=self.estop.engaged,
+                              manual=self._manual_commands[0] if self._manual_commands
+                              else None)
             out.append(queue_entry(t, position, why))
         return out
 

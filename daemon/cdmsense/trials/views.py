@@ -157,8 +157,9 @@ def queue_entry(record: TrialRecord, position: int | None, waiting_for: str) -> 
 
 
 def waiting_for(record: TrialRecord, position: int | None, *, paused_campaigns: set[int],
-                active: int | None, estop_latched: bool) -> str:
-    """Why a waiting trial waits, in words (the queue's ``waiting_for``)."""
+                active: int | None, estop_latched: bool, manual: str | None = None) -> str:
+    """Why a waiting trial waits, in words (the queue's ``waiting_for``); ``manual``: the
+    manual command (or the scan mode) that holds the queue now, if any."""
     if record.state == TrialState.PAUSED:
         # The full reason (who stopped, when) is on the trial; the queue says it short.
         return ("held by the e-stop: resume it to run it"
@@ -168,6 +169,11 @@ def waiting_for(record: TrialRecord, position: int | None, *, paused_campaigns: 
         return f"campaign {record.campaign_id} is paused: resume the campaign"
     if estop_latched:
         return "the e-stop is latched"
+    if manual is not None and active is None:
+        # A scan holds the rig until stopped: "starting now" would be a promise it breaks.
+        return ("behind the scan mode, which holds the rig until it ends (POST /api/scan/stop)"
+                if manual.endswith(" scan") else f"behind the manual command {manual} in "
+                "progress")
     if active is not None:
         return f"behind trial {active} (running)" + (
             f" and {position - 1} queued before it" if position and position > 1 else "")
