@@ -16,15 +16,20 @@ from pydantic import BaseModel, Field
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from cdmsense.api.calibration import UploadSlots
 from cdmsense.api.deps import ServicesDep, TokenDep
 from cdmsense.estimator import FIGURES, ModelError, UnknownModel
 from cdmsense.estimator.install import ModelExists, Upload, check_name, install_model
+from cdmsense.service import Services
 
 MAX_ONNX_BYTES = 64 * 1024 * 1024  # the paper's width-1024 network is 16.8 MB
 MAX_SIDECAR_BYTES = 1024 * 1024
 MAX_FIGURE_BYTES = 4 * 1024 * 1024
 FILE_FIELDS = ("onnx", "sidecar", *FIGURES)
 TEXT_FIELDS = ("name", "replace", "activate")
+# Each upload is held in memory while it is checked (up to max_model_upload_bytes, 80 MiB):
+# one at a time, so that parallel uploads cannot add up to gigabytes (a second gets 429).
+MAX_CONCURRENT_MODEL_UPLOADS = 1
 
 
 class ModelMetrics(BaseModel):
@@ -185,6 +190,7 @@ async def _read_upload(request: Request) -> tuple[Upload, bool, bool]:
 def router() -> APIRouter:
     api = APIRouter(prefix="/api/models", tags=["models"])
     installing = asyncio.Lock()
+    receiving = UploadSlots(MAX_CONCURRENT_MODEL_UPLOADS)
 
     @api.get("", response_model=ModelList)
     async def list_models(services: ServicesDep) -> ModelList:
@@ -201,6 +207,8 @@ def router() -> APIRouter:
                          409: {"description": "a model of that name is in the data directory "
                                               "(send replace=true)"},
                          413: {"description": "a file or the whole body over its limit"},
+                         429: {"description": "another model upload is being received or "
+                                              "checked; try again when it is done"},
                          422: {"description": "not a usable model: the message says what is "
                                               "wrong (sidecar, sha256, ONNX graph, I/O names "
                                               "or widths, a trial inference)"}})
@@ -208,6 +216,17 @@ def router() -> APIRouter:
         """Install an ONNX model and its sidecar (and optional fig6..fig8 PNGs) in the data
         directory's models/, checked as the estimator loads models; it is used over a shipped
         model of the same name."""
+        # Taken before the body is read: a second upload is refused, not buffered beside it.
+        if not receiving.take():
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                                "another model upload is being received or checked; send this "
+                                "one when it is done", headers={"Retry-After": "5"})
+        try:
+            return await _install(request, services)
+        finally:
+            receiving.give_back()
+
+    async def _install(request: Request, services: Services) -> Uploaded:
         body, replace, activate = await _read_upload(request)
         est = services.estimator
         # One install at a time: two uploads of one name must not both find it free.
