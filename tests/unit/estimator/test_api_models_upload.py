@@ -213,4 +213,7 @@ async def test_two_uploads_of_one_name_at_once_install_one(daemon: Daemon, make_
     answers = await asyncio.gather(*(daemon.client.post("/api/models", headers=AUTH,
                                                         **form(onnx, sidecar))
                                      for _ in range(4)))
-    assert sorted(a.status_code for a in answers) == [201, 409, 409, 409]
+    # One is installed; each other one finds the name taken (409) or the upload slot busy
+    # (429: one upload at a time, tests/faults/test_model_upload_concurrency.py).
+    codes = sorted(a.status_code for a in answers)
+    assert codes[0] == 201 and all(c in (409, 429) for c in codes[1:]), codes
