@@ -138,7 +138,7 @@ def serve(**options: Any) -> None:
 
     from cdmsense.api.app import create_app, shape_sockets
     from cdmsense.api.auth import TokenError, configured_token, dashboard_url
-    from cdmsense.api.http_protocol import server_protocol
+    from cdmsense.api.http_protocol import server_protocol, uvicorn_connection_limit
 
     _stoppable()
     settings = _settings(**options)
@@ -192,9 +192,11 @@ def serve(**options: Any) -> None:
                             log_level=settings.log_level, lifespan="on", ws="websockets-sansio",
                             access_log=False, server_header=False,
                             http=server_protocol(settings.header_timeout_s,
-                                                 settings.body_timeout_s, takeover),
+                                                 settings.body_timeout_s, takeover,
+                                                 max_connections=settings.max_connections),
                             timeout_keep_alive=settings.idle_timeout_s,
-                            limit_concurrency=settings.max_connections)
+                            limit_concurrency=uvicorn_connection_limit(
+                                settings.max_connections))
     # uvicorn shuts down gracefully on SIGINT/SIGTERM, then re-raises the signal; by then every
     # task has been cancelled and awaited, so that re-raised signal means a clean exit (code 0).
     for sig in (signal.SIGINT, signal.SIGTERM):

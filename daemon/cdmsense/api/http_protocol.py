@@ -20,6 +20,13 @@ Hand-over: the first request of a connection is held until its head is complete 
 could do nothing with it before either). If ``takeover`` claims it (``GET /ws/shape`` with an
 upgrade), the connection goes to the protocol ``takeover`` returns, with the bytes received so
 far, and uvicorn never sees it; otherwise everything goes to uvicorn, unchanged.
+
+Connection cap: uvicorn's ``limit_concurrency`` answers 503 to every request once that many
+connections are open, the e-stop's too, and counts but never refuses WebSocket upgrades, so
+idle ``/ws/events`` sockets (no token needed on loopback) could make ``POST /api/rig/stop``
+answer 503. Here at most ``max_connections`` connections are given to uvicorn: beyond that a
+first request is answered 503 and closed, WebSocket upgrades included, but the e-stop, which
+goes through into :data:`ESTOP_RESERVE_CONNECTIONS` more that uvicorn is configured to allow.
 """
 
 from __future__ import annotations
@@ -32,7 +39,21 @@ from typing import Any, ClassVar
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
+from cdmsense.api.headers import COMMON_HEADERS
+
 log = logging.getLogger(__name__)
+
+ESTOP_RESERVE_CONNECTIONS = 32
+"""Connections beyond ``max_connections`` kept for the e-stop alone (uvicorn's limit is the
+sum: see :func:`uvicorn_connection_limit`)."""
+ESTOP_TARGET = b"/api/rig/stop"
+_OVER_CAP_BODY = b'{"detail":"too many connections to this daemon; the e-stop is still accepted"}'
+_OVER_CAP = b"".join((
+    b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\n",
+    b"connection: close\r\nretry-after: 1\r\n",
+    b"content-security-policy: default-src 'none'; frame-ancestors 'none'\r\n",
+    *(name + b": " + value + b"\r\n" for name, value in COMMON_HEADERS),
+    b"content-length: " + str(len(_OVER_CAP_BODY)).encode() + b"\r\n\r\n", _OVER_CAP_BODY))
 
 Takeover = Callable[[h11.Request], asyncio.Protocol | None]
 """Given a connection's first request head: the protocol that serves it instead of uvicorn."""
@@ -50,6 +71,8 @@ class GuardedHttpProtocol(asyncio.Protocol):
     header_timeout_s: ClassVar[float] = 10.0
     body_timeout_s: ClassVar[float] = 60.0
     takeover: ClassVar[Takeover] = staticmethod(_no_takeover)
+    max_connections: ClassVar[int | None] = None
+    released: ClassVar[set[GuardedHttpProtocol]] = set()  # given to uvicorn, still open
 
     def __init__(self, **server_arguments: Any) -> None:
         self._inner: asyncio.Protocol = H11Protocol(**server_arguments)
@@ -83,6 +106,7 @@ class GuardedHttpProtocol(asyncio.Protocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
+        type(self).released.discard(self)
         if self._inner_started:
             self._inner.connection_lost(exc)
 
@@ -147,6 +171,14 @@ class GuardedHttpProtocol(asyncio.Protocol):
         uvicorn. ``True`` when it was handed over."""
         claimed = type(self).takeover(request)
         if claimed is None:
+            if self._over_cap(request):
+                self._stop_following()
+                self._first = False
+                self._held = []
+                assert self._transport is not None
+                self._transport.write(_OVER_CAP)
+                self._transport.close()
+                return True
             self._release()
             return False
         self._stop_following()
@@ -159,8 +191,26 @@ class GuardedHttpProtocol(asyncio.Protocol):
         claimed.data_received(held)
         return True
 
+    def _over_cap(self, request: h11.Request) -> bool:
+        """Whether uvicorn already has ``max_connections`` connections of ours: then only the
+        e-stop is let through (into the reserve), never refused for want of a connection."""
+        cap = type(self).max_connections
+        if cap is None:
+            return False
+        released = type(self).released
+        # A WebSocket upgrade gives the transport to another protocol, so connection_lost never
+        # comes here: a connection counts while its transport is open.
+        released -= {p for p in released if p._transport is None or p._transport.is_closing()}
+        if len(released) < cap:
+            return False
+        estop = request.method == b"POST" and request.target.split(b"?", 1)[0] == ESTOP_TARGET
+        if not estop:
+            log.debug("refused a connection: %d connections open, the cap", cap)
+        return not estop
+
     def _release(self) -> None:
         """From now on the connection is uvicorn's: give it what it has missed."""
+        type(self).released.add(self)
         self._first = False
         held, self._held = b"".join(self._held), []
         assert self._transport is not None
@@ -198,8 +248,17 @@ class GuardedHttpProtocol(asyncio.Protocol):
 
 
 def server_protocol(header_timeout_s: float, body_timeout_s: float,
-                    takeover: Takeover | None = None) -> type[GuardedHttpProtocol]:
-    """The protocol class to give ``uvicorn.Config(http=...)``."""
+                    takeover: Takeover | None = None,
+                    max_connections: int | None = None) -> type[GuardedHttpProtocol]:
+    """The protocol class to give ``uvicorn.Config(http=...)``; with ``max_connections``, give
+    uvicorn :func:`uvicorn_connection_limit` of it as its ``limit_concurrency``."""
     return type("GuardedHttpProtocol", (GuardedHttpProtocol,), {
         "header_timeout_s": header_timeout_s, "body_timeout_s": body_timeout_s,
-        "takeover": staticmethod(takeover or _no_takeover)})
+        "takeover": staticmethod(takeover or _no_takeover),
+        "max_connections": max_connections, "released": set()})
+
+
+def uvicorn_connection_limit(max_connections: int) -> int:
+    """uvicorn's ``limit_concurrency`` for a daemon capped at ``max_connections``: the reserve
+    on top is the e-stop's (no other request gets a connection beyond the cap)."""
+    return max_connections + ESTOP_RESERVE_CONNECTIONS

@@ -1,0 +1,63 @@
+"""The e-stop is accepted even when the daemon has as many connections as it allows.
+
+uvicorn's connection limit answered 503 to every request beyond it, the e-stop's too, and let
+WebSocket upgrades past it: idle ``/ws/events`` sockets, which need no token on loopback, made
+``POST /api/rig/stop`` fail with 503 while README says the e-stop is always accepted (issue 11,
+item 2). Now the cap (``CDMSENSE_MAX_CONNECTIONS``) holds for WebSockets too, and the e-stop has
+connections of its own beyond it. The real daemon, its cap set to 8.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Iterator
+
+import httpx
+import pytest
+import websockets
+
+from support.daemon import DaemonProcess, running_daemon, wait_until
+
+pytestmark = pytest.mark.slow
+
+CAP = 8
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
+    with running_daemon(tmp_path_factory.mktemp("cap"), "--rig", "sim", "--camera", "none",
+                        env={"CDMSENSE_MAX_CONNECTIONS": str(CAP)}) as daemon:
+        with daemon.client() as client:
+            assert wait_until(lambda: client.get("/api/status").json()["rig"]["connected"], 20)
+        yield daemon
+
+
+async def _fill_and_stop(daemon: DaemonProcess) -> None:
+    url = daemon.base_url.replace("http://", "ws://") + "/ws/events"
+    async with contextlib.AsyncExitStack() as held:
+        for _ in range(CAP):
+            await held.enter_async_context(websockets.connect(url, open_timeout=10))
+        async with httpx.AsyncClient(base_url=daemon.base_url, timeout=10) as client:
+            stopped = await client.post("/api/rig/stop")  # no token, every slot taken
+            assert stopped.status_code == 200, stopped.text
+            assert stopped.json()["estop"]["state"] == "estopped"
+        # The cap holds for WebSockets too: one more is refused.
+        with pytest.raises(websockets.exceptions.InvalidStatus) as refused:
+            async with websockets.connect(url, open_timeout=10):
+                pass
+        assert refused.value.response.status_code == 503
+        async with httpx.AsyncClient(base_url=daemon.base_url, timeout=10) as client:
+            busy = await client.get("/api/status")
+            assert busy.status_code == 503, busy.text
+            assert "e-stop is still accepted" in busy.json()["detail"]
+            assert busy.headers["x-content-type-options"] == "nosniff"
+            assert "frame-ancestors 'none'" in busy.headers["content-security-policy"]
+
+
+def test_the_estop_gets_through_when_every_connection_is_taken(daemon: DaemonProcess) -> None:
+    asyncio.run(_fill_and_stop(daemon))
+    with daemon.client() as client:  # the sockets are gone: the daemon answers everyone again
+        assert wait_until(lambda: client.get("/api/health").status_code == 200, 10)
+        assert client.get("/api/status").json()["estop"]["state"] == "estopped"
+        assert client.post("/api/rig/reset", headers=daemon.auth).status_code == 200
