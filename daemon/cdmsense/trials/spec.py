@@ -103,13 +103,16 @@ class StepParams(BaseModel):
             return 2 * (self.max_steps // self.increment) + 1
         if self.pattern == "scan":
             return len(step_plan(self)) // len(self.directions)
-        return len(_targets(self, 0))
+        return _target_count(self, 0)
 
     @property
     def total_rows(self) -> int:
         if self.pattern in ("paper", "mixed"):
             return self.rows_per_direction * len(self.directions)
-        return len(step_plan(self))
+        if self.pattern == "scan":
+            return len(step_plan(self))
+        # Counted, not built: 200 trials of a few thousand rows were seconds on the loop.
+        return sum(_target_count(self, i) for i in range(len(self.directions)))
 
 
 class TrialSpec(StepParams):
@@ -300,3 +303,31 @@ def _targets(spec: StepParams, direction_index: int) -> list[int]:
         for i, k in enumerate(loop):
             levels += [k] * (HOLD_ROWS if i in holds else 1)
     return [k * inc for k in levels]
+
+
+def _target_count(spec: StepParams, direction_index: int) -> int:
+    """``len(_targets(spec, direction_index))`` without building the list: the same draws
+    from the same seed, lengths instead of lists (a request's plan is counted on the event
+    loop; ``tests/unit/trials`` checks it against :func:`_targets`)."""
+    inc = spec.increment
+    n = spec.max_steps // inc
+    budget = 2 * n + 1  # the paper's loop
+    pattern = "paper" if spec.pattern == "mixed" else spec.pattern
+    if pattern == "paper" or n < 2:
+        return budget
+    if pattern == "holds":
+        return budget + min(4, budget - 2) * (HOLD_ROWS - 1)
+    rng = random.Random(spec.pattern_seed * 2 + direction_index)
+    length = 1
+    low = max(1, n // 5)
+    if pattern == "partial":
+        while (room := (budget - length) // 2) >= low:
+            length += 2 * rng.randint(low, min(max(low, 3 * n // 5), room))
+        return length
+    here = 0  # reversals
+    while (room := budget - length - here) >= 2 * low:
+        up = rng.randint(here + 1, min(n, here + max(1, min(n // 2, room // 2))))
+        down = rng.randint(max(0, up - n // 2, up // 3), up - 1)
+        length += (up - here) + (up - down)
+        here = down
+    return length + here
