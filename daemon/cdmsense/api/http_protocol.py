@@ -47,13 +47,23 @@ ESTOP_RESERVE_CONNECTIONS = 32
 """Connections beyond ``max_connections`` kept for the e-stop alone (uvicorn's limit is the
 sum: see :func:`uvicorn_connection_limit`)."""
 ESTOP_TARGET = b"/api/rig/stop"
-_OVER_CAP_BODY = b'{"detail":"too many connections to this daemon; the e-stop is still accepted"}'
-_OVER_CAP = b"".join((
-    b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\n",
-    b"connection: close\r\nretry-after: 1\r\n",
-    b"content-security-policy: default-src 'none'; frame-ancestors 'none'\r\n",
-    *(name + b": " + value + b"\r\n" for name, value in COMMON_HEADERS),
-    b"content-length: " + str(len(_OVER_CAP_BODY)).encode() + b"\r\n\r\n", _OVER_CAP_BODY))
+
+
+def _answer(status: bytes, detail: bytes, *extra: bytes) -> bytes:
+    """A whole HTTP/1.1 answer (JSON ``{"detail": ...}``) with the security headers, closing."""
+    body = b'{"detail":"' + detail + b'"}'
+    return b"".join((
+        b"HTTP/1.1 " + status + b"\r\ncontent-type: application/json\r\nconnection: close\r\n",
+        *extra,
+        b"content-security-policy: default-src 'none'; frame-ancestors 'none'\r\n",
+        *(name + b": " + value + b"\r\n" for name, value in COMMON_HEADERS),
+        b"content-length: " + str(len(body)).encode() + b"\r\n\r\n", body))
+
+
+_OVER_CAP = _answer(b"503 Service Unavailable",
+                    b"too many connections to this daemon; the e-stop is still accepted",
+                    b"retry-after: 1\r\n")
+_MALFORMED = _answer(b"400 Bad Request", b"malformed HTTP request")
 
 Takeover = Callable[[h11.Request], asyncio.Protocol | None]
 """Given a connection's first request head: the protocol that serves it instead of uvicorn."""
@@ -144,6 +154,11 @@ class GuardedHttpProtocol(asyncio.Protocol):
                         return
         except h11.RemoteProtocolError:
             self._stop_following()  # uvicorn answers it (400) and closes
+            if self._first:
+                # ... but not the first request of a connection: answered here, with the
+                # security headers that uvicorn's own 400 lacks (every response carries them).
+                self._refuse(_MALFORMED)
+                return
         if self._first and self._request is None:
             self._release()
 
@@ -173,11 +188,7 @@ class GuardedHttpProtocol(asyncio.Protocol):
         if claimed is None:
             if self._over_cap(request):
                 self._stop_following()
-                self._first = False
-                self._held = []
-                assert self._transport is not None
-                self._transport.write(_OVER_CAP)
-                self._transport.close()
+                self._refuse(_OVER_CAP)
                 return True
             self._release()
             return False
@@ -190,6 +201,14 @@ class GuardedHttpProtocol(asyncio.Protocol):
         claimed.connection_made(transport)
         claimed.data_received(held)
         return True
+
+    def _refuse(self, answer: bytes) -> None:
+        """Answer the connection's first request here and close it; uvicorn never sees it."""
+        self._first = False
+        self._held = []
+        assert self._transport is not None
+        self._transport.write(answer)
+        self._transport.close()
 
     def _over_cap(self, request: h11.Request) -> bool:
         """Whether uvicorn already has ``max_connections`` connections of ours: then only the

@@ -5,12 +5,16 @@ WebSocket upgrades past it: idle ``/ws/events`` sockets, which need no token on 
 ``POST /api/rig/stop`` fail with 503 while README says the e-stop is always accepted (issue 11,
 item 2). Now the cap (``CDMSENSE_MAX_CONNECTIONS``) holds for WebSockets too, and the e-stop has
 connections of its own beyond it. The real daemon, its cap set to 8.
+
+Also: the answers the connection guard writes itself (over the cap, a malformed first request,
+which uvicorn used to answer with a bare 400) carry the security headers like every other.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 from collections.abc import Iterator
 
 import httpx
@@ -61,3 +65,20 @@ def test_the_estop_gets_through_when_every_connection_is_taken(daemon: DaemonPro
         assert wait_until(lambda: client.get("/api/health").status_code == 200, 10)
         assert client.get("/api/status").json()["estop"]["state"] == "estopped"
         assert client.post("/api/rig/reset", headers=daemon.auth).status_code == 200
+
+
+def test_a_malformed_request_is_answered_with_the_security_headers(
+        daemon: DaemonProcess) -> None:
+    for raw in (b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nno colon here\r\n\r\n",
+                b"GARBAGE\r\n\r\n"):
+        with socket.create_connection(("127.0.0.1", daemon.port), timeout=10) as conn:
+            conn.sendall(raw)
+            answer = b""
+            while chunk := conn.recv(65536):
+                answer += chunk
+        head = answer.split(b"\r\n\r\n", 1)[0].decode().lower()
+        assert head.startswith("http/1.1 400"), head
+        assert "x-content-type-options: nosniff" in head and "x-frame-options: deny" in head
+        assert "frame-ancestors 'none'" in head
+    with daemon.client() as client:
+        assert client.get("/api/health").status_code == 200
