@@ -67,3 +67,19 @@ async def test_a_trial_queued_under_a_scan_says_so_and_waits_for_it(
     done = await until(client, f"/api/trials/{trial['id']}",
                        lambda t: t["state"] in ("completed", "failed", "aborted"))
     assert done["state"] == "completed", done
+
+
+async def test_a_scan_is_refused_while_a_trial_runs_naming_it(client: httpx.AsyncClient) -> None:
+    # The other way round: the scan slides the racks a trial measures at (issue 11, item 3).
+    created = (await client.post("/api/trials", json={"section": 1, **SMALL, "max_steps": 600},
+                                 headers=AUTH)).json()
+    await until(client, f"/api/trials/{created['id']}",
+                lambda t: t["state"] == "running" and t["progress"]["done"] >= 2)
+    refused = await client.post("/api/scan/start", json={}, headers=AUTH)
+    assert refused.status_code == 409, refused.text
+    assert f"trial {created['id']} is running" in refused.json()["detail"]
+    assert (await client.get("/api/scan")).json()["state"] == "idle"
+    await client.post(f"/api/trials/{created['id']}/abort", headers=AUTH)
+    done = await until(client, f"/api/trials/{created['id']}",
+                       lambda t: t["state"] in ("completed", "failed", "aborted"))
+    assert done["state"] == "aborted", done
