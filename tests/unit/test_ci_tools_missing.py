@@ -26,7 +26,10 @@ CASES = {
 
 
 def _run(test: str, tmp_path: Path, *, ci: bool) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    # Not CI, and not this run's split record or xdist worker name: the inner pytest is not a
+    # stage of make pytest (it would overwrite this worker's record of what it collected).
+    env = {k: v for k, v in os.environ.items()
+           if k != "CI" and k != "CDMSENSE_TEST_SPLIT" and not k.startswith("PYTEST_XDIST")}
     env.update(PATH=str(Path(sys.executable).parent),
                CDMSENSE_CHROMIUM=str(tmp_path / "no-chromium"))
     if ci:
