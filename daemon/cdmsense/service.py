@@ -38,7 +38,12 @@ if TYPE_CHECKING:  # the foxglove extra: imported only where the settings ask fo
 
 log = logging.getLogger(__name__)
 
-SHUTDOWN_TIMEOUT_S = 5.0
+SHUTDOWN_TIMEOUT_S = 5.0  # each group of tasks (the devices; the workers get more, below)
+# The workers include the recorder, which finishes its MCAP files in a thread for up to 10 s
+# (recording/files.py): their bound covers that, and the whole shutdown's covers both groups,
+# so a slow disk ends the files instead of leaving the devices running behind a timeout.
+WORKERS_STOP_S = 12.0
+WHOLE_SHUTDOWN_S = WORKERS_STOP_S + SHUTDOWN_TIMEOUT_S + 3.0
 
 BackgroundFactory = Callable[[], Coroutine[object, object, None]]
 
@@ -129,8 +134,8 @@ class Services:
         finally:
             self.started.clear()
             unsubscribe()
-            await _cancel_and_wait(workers, "daemon stopping: workers first")
-            await _cancel_and_wait(devices, "daemon stopping: devices last")
+            await _cancel_and_wait(workers, "daemon stopping: workers first", WORKERS_STOP_S)
+            await _cancel_and_wait(devices, "daemon stopping: devices last", SHUTDOWN_TIMEOUT_S)
             self.close()
 
     def close(self) -> None:
@@ -175,15 +180,15 @@ class Services:
         )
 
 
-async def _cancel_and_wait(tasks: list[asyncio.Task[None]], why: str) -> None:
+async def _cancel_and_wait(tasks: list[asyncio.Task[None]], why: str, timeout_s: float) -> None:
     """Cancel tasks we own and wait for them (bounded); their errors are logged, not raised."""
     for task in tasks:
         task.cancel(why)
     if not tasks:
         return
-    _, pending = await asyncio.wait(tasks, timeout=SHUTDOWN_TIMEOUT_S)
+    _, pending = await asyncio.wait(tasks, timeout=timeout_s)
     for task in pending:
-        log.error("task %s did not stop within %.0f s", task.get_name(), SHUTDOWN_TIMEOUT_S)
+        log.error("task %s did not stop within %.0f s", task.get_name(), timeout_s)
     for task in tasks:
         if task.done() and not task.cancelled() and task.exception() is not None:
             log.error("task %s failed while stopping", task.get_name(),
@@ -210,7 +215,7 @@ async def shutdown(task: asyncio.Task[None]) -> None:
     task.cancel("daemon shutting down")
     with contextlib.suppress(asyncio.CancelledError):
         try:
-            async with asyncio.timeout(SHUTDOWN_TIMEOUT_S):
+            async with asyncio.timeout(WHOLE_SHUTDOWN_S):
                 await task
         except TimeoutError:
-            log.error("tasks did not stop within %.0f s", SHUTDOWN_TIMEOUT_S)
+            log.error("tasks did not stop within %.0f s", WHOLE_SHUTDOWN_S)
