@@ -13,15 +13,13 @@ from cdmsense.estimator.model import OnnxModel
 FloatArray = npt.NDArray[np.float64]
 
 
-def time_calls(call: Callable[[float, float, float, float], object], inputs: FloatArray,
-               repeats: int, warmup: int = 200) -> dict[str, float]:
-    """p50/p90/p99/mean (µs) of ``call(rl, rr, el, er)`` over ``repeats`` calls cycling inputs."""
+def _timed_calls(call: Callable[[float, float, float, float], object], inputs: FloatArray,
+                 repeats: int, warmup: int, clock: Callable[[], int]) -> dict[str, float]:
     rows = [tuple(float(v) for v in r) for r in np.asarray(inputs).reshape(-1, 4)]
     n = len(rows)
     for i in range(warmup):
         call(*rows[i % n])
     out = np.empty(repeats, dtype=np.float64)
-    clock = time.perf_counter_ns
     for i in range(repeats):
         a, b, c, d = rows[i % n]
         t0 = clock()
@@ -30,6 +28,12 @@ def time_calls(call: Callable[[float, float, float, float], object], inputs: Flo
     return {"p50_us": float(np.percentile(out, 50)), "p90_us": float(np.percentile(out, 90)),
             "p99_us": float(np.percentile(out, 99)), "mean_us": float(out.mean()),
             "calls": repeats}
+
+
+def time_calls(call: Callable[[float, float, float, float], object], inputs: FloatArray,
+               repeats: int, warmup: int = 200) -> dict[str, float]:
+    """p50/p90/p99/mean (µs) of ``call(rl, rr, el, er)`` over ``repeats`` calls cycling inputs."""
+    return _timed_calls(call, inputs, repeats, warmup, time.perf_counter_ns)
 
 
 def time_model(model: OnnxModel, inputs: FloatArray, repeats: int = 5000) -> dict[str, float]:
@@ -41,17 +45,4 @@ def cpu_time_calls(call: Callable[[float, float, float, float], object], inputs:
     """As ``time_calls`` but the calling thread's CPU time (``time.thread_time_ns``): what
     the call costs without the time the scheduler gave another process meanwhile. On a shared
     machine the wall-clock p99 measures the load; this one measures the code."""
-    rows = [tuple(float(v) for v in r) for r in np.asarray(inputs).reshape(-1, 4)]
-    n = len(rows)
-    for i in range(warmup):
-        call(*rows[i % n])
-    out = np.empty(repeats, dtype=np.float64)
-    clock = time.thread_time_ns
-    for i in range(repeats):
-        a, b, c, d = rows[i % n]
-        t0 = clock()
-        call(a, b, c, d)
-        out[i] = (clock() - t0) / 1000.0
-    return {"p50_us": float(np.percentile(out, 50)), "p90_us": float(np.percentile(out, 90)),
-            "p99_us": float(np.percentile(out, 99)), "mean_us": float(out.mean()),
-            "calls": repeats}
+    return _timed_calls(call, inputs, repeats, warmup, time.thread_time_ns)

@@ -23,10 +23,8 @@ spans the time of the rows it was trained on.
 
 from __future__ import annotations
 
-import io
 import math
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -34,8 +32,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cdmsense.estimator.sidecar import INPUT_NAME, OUTPUT_NAME
 from cdmsense.estimator.state import STATE_IN, STATE_OUT
+from cdmsense.training import history
 from cdmsense.training.dataset import Trial, targets_of
 from cdmsense.training.train import History, TrainConfig, fit_normalisation
 
@@ -53,7 +51,7 @@ ROW_PERIOD_S = 1.0
 DEFAULT_RATE_HZ = 20
 STRIDE_SAMPLES = round(ROW_PERIOD_S * DEFAULT_RATE_HZ)
 NAME = "history"
-OPSET = 17
+OPSET = history.OPSET  # the step graph is exported by history.export_bytes
 
 
 def state_width(window: int = WINDOW) -> int:
@@ -291,28 +289,14 @@ def step_module(fitted: FittedTcn, window: int = WINDOW) -> Any:
 
 
 def export_bytes(module: Any, width: int) -> bytes:
-    import onnx
-    import torch
-
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        export: Any = torch.onnx.export
-        export(module, (torch.zeros(1, 4), torch.zeros(1, width)), buf,
-               input_names=[INPUT_NAME, STATE_IN], output_names=[OUTPUT_NAME, STATE_OUT],
-               dynamic_axes={n: {0: "batch"} for n in (INPUT_NAME, STATE_IN, OUTPUT_NAME,
-                                                        STATE_OUT)},
-               opset_version=OPSET, dynamo=False)
-    data = buf.getvalue()
-    onnx.checker.check_model(onnx.load_from_string(data))
-    return data
+    """The step graph as ONNX bytes: the same export as the other history models (state in,
+    state out, dynamic batch), checked by onnx."""
+    return history.export_bytes(module, width)
 
 
 def ort_sequence(data: bytes, x: FloatArray, width: int) -> FloatArray:
     """The exported graph run one row at a time over one trial, its buffer fed back."""
-    from cdmsense.training.history import ort_sequence as step_by_step
-
-    return step_by_step(data, x, width)
+    return history.ort_sequence(data, x, width)
 
 
 def write_tcn_model(fitted: FittedTcn, out_dir: Any, name: str, dataset: Any, split: Any,
