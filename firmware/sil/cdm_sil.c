@@ -182,7 +182,14 @@ static void drive_pin(sil_pin_t p, int level)
 		n_driven++;
 		avr_irq_register_notify(driven[i].irq, driven_hook, (void *)(intptr_t)i);
 	}
+	const int fresh = driven[i].level < 0;
 	driven[i].level = level ? 1 : 0;
+	/* A raise to the value the IRQ holds notifies nobody, and after a reset the PIN register
+	 * need not hold it (avr_reset() clears PIN, not the IRQ values): a pin first driven high
+	 * after the reset on open, where the pull-up had already raised its IRQ, would read low.
+	 * Going through the other level first makes the raise a change; no cycle runs between. */
+	if (fresh && (int)driven[i].irq->value == driven[i].level)
+		avr_raise_irq(driven[i].irq, (uint32_t)!driven[i].level);
 	avr_raise_irq(driven[i].irq, (uint32_t)driven[i].level);
 }
 
