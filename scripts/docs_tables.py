@@ -272,7 +272,8 @@ def table_targets() -> str:
 # is in docs/training.md): the second has the narrower interval.
 INTERVAL_CHECKS = (("models/intervals.json", "make model's check"),
                    ("docs/data/intervals-fresh30.json", "30-trial check"),
-                   ("docs/data/intervals-depth.json", "uniform depths, single samples"))
+                   ("docs/data/intervals-depth.json", "uniform depths, single samples"),
+                   ("docs/data/intervals-depth-blind.json", "uniform depths, blind seed 77"))
 
 
 def table_intervals(rel: str) -> Callable[[], str]:
@@ -441,6 +442,7 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "intervals": table_intervals("models/intervals.json"),
     "intervals-fresh30": table_intervals("docs/data/intervals-fresh30.json"),
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),
+    "intervals-depth-blind": table_intervals("docs/data/intervals-depth-blind.json"),
     "intervals-target": table_intervals_target,
     "scan-fusion": table_scan_fusion,
     "scan-intervals": table_scan_intervals,

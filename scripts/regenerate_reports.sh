@@ -40,6 +40,7 @@ chain_a() {
 
 chain_b() {
     bash scripts/any_depth.sh
+    bash scripts/depth_intervals_blind.sh
     bash scripts/evaluate_scan_fusion.sh
     "$PYTHON" scripts/new_unit.py
     intervals_fresh30
