@@ -10,7 +10,8 @@
 #    time, write models/ and the trade-off (SWEEP=1 adds the width/int8 sweep).
 # 3. history (issue 15): a mixed-pattern campaign (partial cycles, reversals, holds; 5 sections x
 #    $MIXED_REPEATS repeats, seed $SEED+2) and the history-aware model trained on it
-#    (cdmsense.training.history_tcn, a causal TCN; about 60 s of CPU together).
+#    (cdmsense.training.history_tcn, a causal TCN; about 60 s of CPU together), then its 90 %
+#    intervals on its held-out trials of that campaign (cdmsense.training.history_intervals).
 # 4. The depth model: a campaign at depths drawn uniformly over the body (seed $SEED+4,
 #    $DEPTH_REPEATS repeats, `--depths uniform`), with the larger campaign's trials added;
 #    all five joints from (R_L, R_R, E_L, E_R, depth_mm) (cdmsense.training.build_depth).
@@ -71,6 +72,10 @@ steps_3_to_5() {
     # history variant on fresh trials; docs/training.md "History-aware").
     "$PYTHON" -m cdmsense.training.history_tcn build --data "$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip" \
         --out models --seed "$SEED" --quiet
+    # Its 90 % joint intervals: split-conformal on its split's validation and test trials of the
+    # same campaign, fed row by row (cdmsense.training.history_intervals, ~5 s).
+    "$PYTHON" -m cdmsense.training.history_intervals calibrate --model models/history.onnx \
+        --data "$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
 
     echo "== depth model: a campaign at uniform depths, seed $((SEED + 4)) ($DEPTH_REPEATS repeats)"
     "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/depth-campaign" --seed "$((SEED + 4))" \

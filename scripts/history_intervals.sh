@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The history model's 90 % joint intervals (issue 15 item 4; docs/training.md, "History model's
+# intervals"), without retraining it: its training campaign rebuilt byte for byte as
+# `make model` makes it (seed $SEED+2, $MIXED_REPEATS repeats, mixed patterns), the model
+# recalibrated in place on its split's validation and test trials (only models/history.json's
+# "intervals" key changes; models/history.onnx is not written), then the coverage on the fresh
+# mixed-pattern campaign of scripts/evaluate_history.sh (seed $FRESH_SEED, 20 trials) into
+# docs/data/intervals-history.json (+ .md), and the docs' tables. About 1.5 min (the campaigns).
+#
+# Environment: PYTHON (.venv/bin/python), SEED (0), MIXED_REPEATS (8), FRESH_SEED (7),
+# WORK (build/history-eval, shared with evaluate_history.sh), REUSE (0; 1 keeps the campaigns).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON=${PYTHON:-.venv/bin/python}
+SEED=${SEED:-0}
+MIXED_REPEATS=${MIXED_REPEATS:-8}
+FRESH_SEED=${FRESH_SEED:-7}
+WORK=${WORK:-build/history-eval}
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+mkdir -p "$WORK"
+TRAIN="$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
+FRESH="$WORK/fresh/cdmsense-dataset-seed$FRESH_SEED.zip"
+if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ]; then
+    echo "== the history model's training campaign (seed $((SEED + 2)), $MIXED_REPEATS repeats)"
+    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
+        --repeats "$MIXED_REPEATS" --pattern mixed
+fi
+if [ "${REUSE:-0}" != "1" ] || [ ! -e "$FRESH" ]; then
+    echo "== fresh mixed-pattern campaign, seed $FRESH_SEED"
+    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
+        --repeats 4 --pattern mixed
+fi
+"$PYTHON" -m cdmsense.training.history_intervals calibrate --model models/history.onnx \
+    --data "$TRAIN"
+"$PYTHON" -m cdmsense.training.history_intervals check --model models/history.onnx \
+    --fresh "$FRESH" --out docs/data/intervals-history.json
+"$PYTHON" scripts/docs_tables.py
