@@ -272,7 +272,8 @@ def table_targets() -> str:
 # is in docs/training.md): the second has the narrower interval.
 INTERVAL_CHECKS = (("models/intervals.json", "make model's check"),
                    ("docs/data/intervals-fresh30.json", "30-trial check"),
-                   ("docs/data/intervals-depth.json", "uniform depths, single samples"))
+                   ("docs/data/intervals-depth.json", "uniform depths, single samples"),
+                   ("docs/data/intervals-history.json", "mixed patterns, row by row"))
 
 
 def table_intervals(rel: str) -> Callable[[], str]:
@@ -303,6 +304,14 @@ def table_intervals_target() -> str:
                          f"{t['n_trials']} ({label}) | {100 * lo:.0f} … {100 * hi:.0f} % | "
                          f"{got} | {_verdict(lo <= t['coverage'] <= hi)} |")
     return "\n".join(lines)
+
+
+def table_history_intervals_classes() -> str:
+    """Issue 15: the history model's coverage per row class (docs/data/intervals-history.json,
+    scripts/history_intervals.sh)."""
+    from cdmsense.training.history_intervals import classes_markdown
+
+    return classes_markdown(_load("docs/data/intervals-history.json"))
 
 
 SCAN_INTERVALS = "docs/data/scan-intervals.json"
@@ -441,6 +450,8 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "intervals": table_intervals("models/intervals.json"),
     "intervals-fresh30": table_intervals("docs/data/intervals-fresh30.json"),
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),
+    "intervals-history": table_intervals("docs/data/intervals-history.json"),
+    "intervals-history-classes": table_history_intervals_classes,
     "intervals-target": table_intervals_target,
     "scan-fusion": table_scan_fusion,
     "scan-intervals": table_scan_intervals,
