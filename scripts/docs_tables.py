@@ -273,7 +273,8 @@ def table_targets() -> str:
 INTERVAL_CHECKS = (("models/intervals.json", "make model's check"),
                    ("docs/data/intervals-fresh30.json", "30-trial check"),
                    ("docs/data/intervals-depth.json", "uniform depths, single samples"),
-                   ("docs/data/intervals-history.json", "mixed patterns, row by row"))
+                   ("docs/data/intervals-history.json", "mixed patterns, row by row"),
+                   ("docs/data/intervals-history-single.json", "mixed patterns, single samples"))
 
 
 def table_intervals(rel: str) -> Callable[[], str]:
@@ -452,6 +453,7 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),
     "intervals-history": table_intervals("docs/data/intervals-history.json"),
     "intervals-history-classes": table_history_intervals_classes,
+    "intervals-history-single": table_intervals("docs/data/intervals-history-single.json"),
     "intervals-target": table_intervals_target,
     "scan-fusion": table_scan_fusion,
     "scan-intervals": table_scan_intervals,

@@ -5,7 +5,10 @@
 # recalibrated in place on its split's validation and test trials (only models/history.json's
 # "intervals" key changes; models/history.onnx is not written), then the coverage on the fresh
 # mixed-pattern campaign of scripts/evaluate_history.sh (seed $FRESH_SEED, 20 trials) into
-# docs/data/intervals-history.json (+ .md), and the docs' tables. About 1.5 min (the campaigns).
+# docs/data/intervals-history.json (+ .md); the same check on single-sample readings (the same
+# protocol and seed, `--samples-per-step 1`: each row one serial sample, as the daemon feeds the
+# model) into docs/data/intervals-history-single.json; and the docs' tables. About 2 min (the
+# campaigns).
 #
 # Environment: PYTHON (.venv/bin/python), SEED (0), MIXED_REPEATS (8), FRESH_SEED (7),
 # WORK (build/history-eval, shared with evaluate_history.sh), REUSE (0; 1 keeps the campaigns).
@@ -21,6 +24,7 @@ export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$WORK"
 TRAIN="$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
 FRESH="$WORK/fresh/cdmsense-dataset-seed$FRESH_SEED.zip"
+SINGLE="$WORK/fresh-single/cdmsense-dataset-seed$FRESH_SEED.zip"
 if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ]; then
     echo "== the history model's training campaign (seed $((SEED + 2)), $MIXED_REPEATS repeats)"
     "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
@@ -31,8 +35,15 @@ if [ "${REUSE:-0}" != "1" ] || [ ! -e "$FRESH" ]; then
     "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
         --repeats 4 --pattern mixed
 fi
+if [ "${REUSE:-0}" != "1" ] || [ ! -e "$SINGLE" ]; then
+    echo "== the same fresh campaign on single samples, seed $FRESH_SEED"
+    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh-single" \
+        --seed "$FRESH_SEED" --repeats 4 --pattern mixed --samples-per-step 1
+fi
 "$PYTHON" -m cdmsense.training.history_intervals calibrate --model models/history.onnx \
     --data "$TRAIN"
 "$PYTHON" -m cdmsense.training.history_intervals check --model models/history.onnx \
     --fresh "$FRESH" --out docs/data/intervals-history.json
+"$PYTHON" -m cdmsense.training.history_intervals check --model models/history.onnx \
+    --fresh "$SINGLE" --out docs/data/intervals-history-single.json
 "$PYTHON" scripts/docs_tables.py
