@@ -5,6 +5,7 @@ circle of the radius models/history.json carries, and the table shows it."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from playwright.async_api import Browser
@@ -20,7 +21,7 @@ MODEL = REPO / "models" / "history.onnx"
 SECTION_2 = round(Settings().section_depths_mm[1] / Settings().mm_per_count)
 
 
-async def test_the_history_models_band_is_drawn(browser: Browser, tmp_path) -> None:  # type: ignore[no-untyped-def]
+async def test_the_history_models_band_is_drawn(browser: Browser, tmp_path: Path) -> None:
     radii = radii_of(json.loads(MODEL.with_suffix(".json").read_text()), "history")
     assert radii is not None and radii[1] is not None
     want = round(radii[1], 3)
