@@ -44,6 +44,7 @@ from cdmsense.geometry import (
     RFS_ACTIVE_LENGTH_MM,
     marker_depth_mm,
 )
+from cdmsense.shape.fusion_intervals import ScanIntervals, uneven_bend_rad
 
 FloatArray = npt.NDArray[np.float64]
 Side = Literal["L", "R"]
@@ -200,6 +201,11 @@ class CurvatureFilter:
         var = np.diag(p)[:n] + np.diag(p)[n:] - 2 * np.diag(p[:n, n:])
         return np.asarray(np.sqrt(np.clip(var, 0.0, None)), dtype=np.float64)
 
+    def uneven_bend_rad(self) -> float:
+        """The fused profile's departure from an even bend (rad,
+        :func:`~cdmsense.shape.fusion_intervals.uneven_bend_rad`)."""
+        return uneven_bend_rad(self.notch_rad())
+
     def curvature_per_mm(self) -> FloatArray:
         """The curvature profile κ(s) along the body, per notch (rad/mm)."""
         return self.notch_rad() / self.geometry.pitch_mm
@@ -258,6 +264,11 @@ class ReadingModel:
         out = [float(v) for v in raw]
         return out if all(math.isfinite(v) and v > 0 for v in out) else None
 
+    def scan_intervals(self) -> ScanIntervals | None:
+        """The calibrated scan intervals (None: none, or a broken block)."""
+        block = self.intervals
+        return ScanIntervals.parse(block if isinstance(block, dict) else None)
+
     def own_bend(self, side: Side, own_rel: float, other_rel: float) -> float:
         w = np.asarray(self.weights[side], dtype=np.float64)
         return max(0.0, float(w @ reading_features(own_rel, other_rel)))
@@ -294,12 +305,16 @@ class ScanFusion:
         self._baseline: dict[Side, float] | None = None
         self._drive: float | None = None
         self._t_s: float | None = None
+        # The deepest tip reading (encoder, mm) since the bend last changed: whether the sweep
+        # has read the whole body at this bend (the intervals' phase).
+        self.deepest_mm = 0.0
 
     def reset(self) -> None:
         self.filter.reset()
         self._baseline = None
         self._drive = None
         self._t_s = None
+        self.deepest_mm = 0.0
 
     def observe(self, *, t_s: float, rl: float, rr: float, el_mm: float, er_mm: float,
                 ma: int, mb: int) -> bool:
@@ -309,6 +324,10 @@ class ScanFusion:
         change = 0.0 if self._drive is None else abs(drive - self._drive)
         dt = 0.0 if self._t_s is None else max(0.0, t_s - self._t_s)
         self._drive, self._t_s = drive, t_s
+        if change * self.max_steps >= 0.5:  # a step or more: a new bend, not read yet
+            self.deepest_mm = 0.0
+        if math.isfinite(el_mm) and math.isfinite(er_mm):
+            self.deepest_mm = max(self.deepest_mm, el_mm, er_mm)
         self.filter.predict(dt_s=dt, drive_change=change)
         if max(el_mm, er_mm) <= self.model.baseline_depth_mm:
             self._baseline = {"L": rl, "R": rr}
@@ -325,9 +344,13 @@ class ScanFusion:
         return self.filter.joints_mm()
 
     def r90_mm(self) -> FloatArray | None:
-        """Each joint's calibrated 90 % radius now (mm): the model's per-joint scale times the
-        filter's joint SD, propagated from the notch covariance; None without a calibration."""
-        scale = self.model.r90_scale()
-        if scale is None:
+        """Each joint's calibrated 90 % radius now (mm): the model's per-joint scale (per
+        phase: before or after the sweep has read the whole body at this bend) times the
+        filter's joint SD, inflated by the fused profile's uneven bend
+        (:meth:`~cdmsense.shape.fusion_intervals.ScanIntervals.radius_mm`); None without a
+        calibration."""
+        intervals = self.model.scan_intervals()
+        if intervals is None:
             return None
-        return np.asarray(scale, dtype=np.float64) * self.filter.joint_sd_mm()
+        return intervals.radius_mm(self.filter.joint_sd_mm(), self.filter.uneven_bend_rad(),
+                                   self.deepest_mm)
