@@ -250,8 +250,9 @@ class ReadingModel:
     var_rad2: dict[str, float]
     baseline_depth_mm: float = 1.5  # readings this shallow (or less) are a sweep's baseline
     trained_on: dict[str, object] = field(default_factory=dict)
-    # The scan joints' 90 % intervals (issue 15): joint k's radius is ``scale_k`` times the
-    # filter's SD of that joint (:meth:`CurvatureFilter.joint_sd_mm`), ``scale_k`` calibrated
+    # The scan joints' 90 % intervals (issue 15): joint k's radius is ``scale_k`` (per phase)
+    # times the filter's SD of that joint (:meth:`CurvatureFilter.joint_sd_mm`), inflated by the
+    # fused profile's uneven bend (cdmsense.shape.fusion_intervals), the scales calibrated
     # split-conformal on held-out scan trials (cdmsense.training.scan_intervals). None: no
     # calibrated interval (an older reading model file).
     intervals: dict[str, object] | None = None

@@ -170,20 +170,20 @@ def _candidate_radii(candidate: dict[str, Any], rows: ScoredRows) -> FloatArray:
                            rows.deepest_mm)
 
 
-def _fit_candidate(rows: ScoredRows, theta0: float | None, by_phase: bool,
+def _fit_candidate(errors: FloatArray, sd_mm: FloatArray, uneven_rad: FloatArray,
+                   read: BoolArray, theta0: float | None, by_phase: bool,
                    level: float) -> dict[str, Any] | None:
     """One candidate's per-joint scales on the pooled calibration rows (per phase when
-    ``by_phase``), or None when a joint or a phase has too few rows."""
-    errors = rows.errors.errors
+    ``by_phase``: ``read`` marks the rows after the whole body was read), or None when a joint
+    or a phase has too few rows."""
     inflate = (np.ones(len(errors)) if theta0 is None
-               else 1.0 + np.clip(rows.uneven_rad, 0.0, None) / theta0)
-    denom = rows.sd_mm * inflate[:, None]
+               else 1.0 + np.clip(uneven_rad, 0.0, None) / theta0)
+    denom = sd_mm * inflate[:, None]
     if not by_phase:
         scale = joint_scales(errors, denom, level)
         if any(v is None for v in scale):
             return None
         return {"uneven_scale_rad": theta0, "scale": scale}
-    read = rows.whole_body_read
     before = joint_scales(errors[~read], denom[~read], level)
     after = joint_scales(errors[read], denom[read], level)
     if any(v is None for v in before + after):
@@ -200,16 +200,14 @@ def choose(campaigns: Sequence[ScoredRows], grid: Sequence[float | None] = UNEVE
     was read; the candidate whose worst of those is closest to ``level`` wins (within
     :data:`TIE_GAP` of it: the first, the least machinery). Returns the winner (the intervals
     block's keys) with every candidate's figures under ``"candidates"``."""
-    pooled = ScoredRows(
-        dataclasses.replace(campaigns[0].errors,
-                            errors=np.concatenate([c.errors.errors for c in campaigns])),
-        np.concatenate([c.sd_mm for c in campaigns]),
-        np.concatenate([c.uneven_rad for c in campaigns]),
-        np.concatenate([c.deepest_mm for c in campaigns]), None)
+    pooled = (np.concatenate([c.errors.errors for c in campaigns]),
+              np.concatenate([c.sd_mm for c in campaigns]),
+              np.concatenate([c.uneven_rad for c in campaigns]),
+              np.concatenate([c.whole_body_read for c in campaigns]))
     tried: list[dict[str, Any]] = []
     for by_phase in (False, True):
         for theta0 in grid:
-            candidate = _fit_candidate(pooled, theta0, by_phase, level)
+            candidate = _fit_candidate(*pooled, theta0, by_phase, level)
             if candidate is None:
                 continue
             got = []
@@ -397,7 +395,7 @@ def markdown(report: dict[str, Any]) -> str:
 def markdown_before_after(report: dict[str, Any]) -> str:
     """The docs' before/after table: the covariance alone against the shipped radii."""
     lines = ["| fresh scan set | rows | covariance alone: coverage [95 % CI] | its median r90 "
-             "1…5 (mm) | with the opposite-bend factor: coverage [95 % CI] | its median r90 "
+             "1…5 (mm) | shipped (uneven bend, phase): coverage [95 % CI] | its median r90 "
              "1…5 (mm) |", "|---|---|---|---|---|---|"]
     for name, entry in report["sets"].items():
         alone = entry.get("covariance_alone")
