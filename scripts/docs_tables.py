@@ -316,20 +316,30 @@ def table_scan_intervals() -> str:
 
 
 def table_scan_intervals_target() -> str:
-    """The scan joints' rows of the intervals target (every row a scan shows)."""
+    """The scan joints' rows of the intervals target (every row a scan shows, and the rows
+    after a level's sweep)."""
     report = _load(SCAN_INTERVALS)
     lo, hi = report["target"]
     lines = ["| target | scan set | fresh trials | wanted | got [95 % CI over trials] | |",
              "|---|---|---|---|---|---|"]
-    for name, entry in report["sets"].items():
-        t = entry["every_shown_row"]["total"]
-        ci = t["ci95"]
-        got = f"{100 * t['coverage']:.1f} %" + (
-            f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else "")
-        lines.append(f"| 90 % intervals cover held-out scan joints | {name} | {t['n_trials']} "
-                     f"(every row a scan shows) | {100 * lo:.0f} … {100 * hi:.0f} % | {got} | "
-                     f"{_verdict(lo <= t['coverage'] <= hi)} |")
+    for part, label in (("every_shown_row", "every row a scan shows"),
+                        ("after_a_sweep", "rows after a level's sweep")):
+        for name, entry in report["sets"].items():
+            t = entry[part]["total"]
+            ci = t["ci95"]
+            got = f"{100 * t['coverage']:.1f} %" + (
+                f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else "")
+            lines.append(f"| 90 % intervals cover held-out scan joints | {name} | "
+                         f"{t['n_trials']} ({label}) | {100 * lo:.0f} … {100 * hi:.0f} % | "
+                         f"{got} | {_verdict(lo <= t['coverage'] <= hi)} |")
     return "\n".join(lines)
+
+
+def table_scan_intervals_before_after() -> str:
+    """The scan joints' intervals: the covariance alone against the shipped radii."""
+    from cdmsense.training.scan_intervals import markdown_before_after
+
+    return markdown_before_after(_load(SCAN_INTERVALS))
 
 
 def table_twin_vs_paper() -> str:
@@ -445,6 +455,7 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "scan-fusion": table_scan_fusion,
     "scan-intervals": table_scan_intervals,
     "scan-intervals-target": table_scan_intervals_target,
+    "scan-intervals-before-after": table_scan_intervals_before_after,
 }
 
 
