@@ -335,6 +335,13 @@ def table_scan_intervals_target() -> str:
     return "\n".join(lines)
 
 
+def table_scan_intervals_replicate() -> str:
+    """The scan joints' intervals on the replicate pair of fresh scan campaigns."""
+    from cdmsense.training.scan_intervals import markdown
+
+    return markdown(_load("docs/data/scan-intervals-replicate.json"))
+
+
 def table_scan_intervals_before_after() -> str:
     """The scan joints' intervals: the covariance alone against the shipped radii."""
     from cdmsense.training.scan_intervals import markdown_before_after
@@ -456,6 +463,7 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "scan-intervals": table_scan_intervals,
     "scan-intervals-target": table_scan_intervals_target,
     "scan-intervals-before-after": table_scan_intervals_before_after,
+    "scan-intervals-replicate": table_scan_intervals_replicate,
 }
 
 

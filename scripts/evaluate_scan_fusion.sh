@@ -9,13 +9,20 @@
 # docs/data/scan-fusion.json and the docs' table is regenerated from it; the scan joints' 90 %
 # intervals are checked on the same trials (docs/data/scan-intervals.json).
 #
-# Environment: PYTHON (.venv/bin/python), SEED (92001), WORK (build/eval-scan), REUSE (0; 1 keeps
-# the campaigns already in WORK: --direct campaigns are byte-for-byte the same for a seed).
+# The intervals are checked once more on a replicate pair of fresh campaigns (seeds
+# REPLICATE_SEED and REPLICATE_SEED+1, same shapes, 5 trials each; docs/data/scan-intervals-
+# replicate.json): their calibration picked a method among candidates, a second fresh pair shows
+# the figures are not that pick's luck on the first.
+#
+# Environment: PYTHON (.venv/bin/python), SEED (92001), REPLICATE_SEED (SEED+1000), WORK
+# (build/eval-scan), REUSE (0; 1 keeps the campaigns already in WORK: --direct campaigns are
+# byte-for-byte the same for a seed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-.venv/bin/python}
 SEED=${SEED:-92001}
+REPLICATE_SEED=${REPLICATE_SEED:-$((SEED + 1000))}
 WORK=${WORK:-build/eval-scan}
 CLI=("$PYTHON" -m cdmsense.cli)
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
@@ -28,6 +35,12 @@ if [ "${REUSE:-0}" != "1" ]; then
     echo "== tip load, seed $((SEED + 1))"
     "${CLI[@]}" sim-dataset --direct --pattern scan --sections 3 --repeats 5 \
         --out "$WORK/tip-load" --seed "$((SEED + 1))" --tip-load 0,-0.4 --tip-load-sigma 0.15
+    echo "== replicate for the intervals: S-shapes seed $REPLICATE_SEED, tip load $((REPLICATE_SEED + 1))"
+    "${CLI[@]}" sim-dataset --direct --pattern scan --sections 3 --repeats 5 \
+        --out "$WORK/replicate-obstacle" --seed "$REPLICATE_SEED" --obstacle 30,75,9.3
+    "${CLI[@]}" sim-dataset --direct --pattern scan --sections 3 --repeats 5 \
+        --out "$WORK/replicate-tip-load" --seed "$((REPLICATE_SEED + 1))" --tip-load 0,-0.4 \
+        --tip-load-sigma 0.15
 fi
 
 "${CLI[@]}" scan-fusion evaluate --model models/scan-fusion.json --full-model models/full.onnx \
@@ -39,4 +52,8 @@ fi
     --set "obstacle=$WORK/obstacle/cdmsense-dataset-seed$SEED.zip" \
     --set "tip-load=$WORK/tip-load/cdmsense-dataset-seed$((SEED + 1)).zip" \
     --out docs/data/scan-intervals.json
+"$PYTHON" -m cdmsense.training.scan_intervals check --model models/scan-fusion.json \
+    --set "obstacle=$WORK/replicate-obstacle/cdmsense-dataset-seed$REPLICATE_SEED.zip" \
+    --set "tip-load=$WORK/replicate-tip-load/cdmsense-dataset-seed$((REPLICATE_SEED + 1)).zip" \
+    --out docs/data/scan-intervals-replicate.json > /dev/null
 "$PYTHON" scripts/docs_tables.py
