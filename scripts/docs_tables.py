@@ -342,6 +342,13 @@ def table_scan_intervals_replicate() -> str:
     return markdown(_load("docs/data/scan-intervals-replicate.json"))
 
 
+def table_scan_intervals_alternatives() -> str:
+    """The scan joints' intervals: the alternatives tried, on the same rows."""
+    from cdmsense.training.scan_intervals_alternatives import markdown
+
+    return markdown(_load("docs/data/scan-intervals-alternatives.json"))
+
+
 def table_scan_intervals_before_after() -> str:
     """The scan joints' intervals: the covariance alone against the shipped radii."""
     from cdmsense.training.scan_intervals import markdown_before_after
@@ -464,6 +471,7 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "scan-intervals-target": table_scan_intervals_target,
     "scan-intervals-before-after": table_scan_intervals_before_after,
     "scan-intervals-replicate": table_scan_intervals_replicate,
+    "scan-intervals-alternatives": table_scan_intervals_alternatives,
 }
 
 

@@ -14,9 +14,14 @@
 # replicate.json): their calibration picked a method among candidates, a second fresh pair shows
 # the figures are not that pick's luck on the first.
 #
+# The alternatives to the shipped radius (docs/training.md, "What else was tried") are calibrated
+# on make model's scan calibration campaigns (seeds MODEL_SEED+7 and +8, in MODEL_WORK; made
+# here the same way when missing) and scored on the first fresh pair
+# (docs/data/scan-intervals-alternatives.json).
+#
 # Environment: PYTHON (.venv/bin/python), SEED (92001), REPLICATE_SEED (SEED+1000), WORK
 # (build/eval-scan), REUSE (0; 1 keeps the campaigns already in WORK: --direct campaigns are
-# byte-for-byte the same for a seed).
+# byte-for-byte the same for a seed), MODEL_SEED (0) and MODEL_WORK (build/models): make model's.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -56,4 +61,22 @@ fi
     --set "obstacle=$WORK/replicate-obstacle/cdmsense-dataset-seed$REPLICATE_SEED.zip" \
     --set "tip-load=$WORK/replicate-tip-load/cdmsense-dataset-seed$((REPLICATE_SEED + 1)).zip" \
     --out docs/data/scan-intervals-replicate.json > /dev/null
+MODEL_SEED=${MODEL_SEED:-0}
+MODEL_WORK=${MODEL_WORK:-build/models}
+CAL_OBSTACLE="$MODEL_WORK/scan-calibration-obstacle/cdmsense-dataset-seed$((MODEL_SEED + 7)).zip"
+CAL_TIP_LOAD="$MODEL_WORK/scan-calibration-tip-load/cdmsense-dataset-seed$((MODEL_SEED + 8)).zip"
+if [ ! -f "$CAL_OBSTACLE" ] || [ ! -f "$CAL_TIP_LOAD" ]; then
+    echo "== make model's scan calibration campaigns (seeds $((MODEL_SEED + 7)), $((MODEL_SEED + 8)))"
+    "${CLI[@]}" sim-dataset --direct --pattern scan --sections 3 --repeats 3 \
+        --out "$MODEL_WORK/scan-calibration-obstacle" --seed "$((MODEL_SEED + 7))" \
+        --obstacle 30,75,9.3
+    "${CLI[@]}" sim-dataset --direct --pattern scan --sections 3 --repeats 3 \
+        --out "$MODEL_WORK/scan-calibration-tip-load" --seed "$((MODEL_SEED + 8))" \
+        --tip-load 0,-0.4 --tip-load-sigma 0.15
+fi
+"$PYTHON" -m cdmsense.training.scan_intervals_alternatives --model models/scan-fusion.json \
+    --calibration "$CAL_OBSTACLE" --calibration "$CAL_TIP_LOAD" \
+    --set "obstacle=$WORK/obstacle/cdmsense-dataset-seed$SEED.zip" \
+    --set "tip-load=$WORK/tip-load/cdmsense-dataset-seed$((SEED + 1)).zip" \
+    --out docs/data/scan-intervals-alternatives.json > /dev/null
 "$PYTHON" scripts/docs_tables.py

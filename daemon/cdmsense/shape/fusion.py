@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -51,6 +52,7 @@ Side = Literal["L", "R"]
 SIDE_SIGN: dict[Side, float] = {"L": 1.0, "R": -1.0}
 MARKER_ARCS_MM: tuple[float, ...] = tuple(marker_depth_mm(n) for n in MARKER_NOTCHES)
 READING_MODEL_FORMAT = "cdmsense-scan-reading-model/1"
+NIS_WINDOW = 24  # updates (two a stop): about a sweep one way
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +153,9 @@ class CurvatureFilter:
         self.x = np.zeros(2 * n)
         self.P = self.tuning.prior_sd_rad ** 2 * self._corr + self.tuning.jitter * np.eye(2 * n)
         self.readings = 0
+        # The latest updates' normalised innovations squared (innovation² / its predicted
+        # variance): the filter's consistency, a diagnostic (docs/training.md, scan intervals).
+        self.recent_nis: deque[float] = deque(maxlen=NIS_WINDOW)
 
     def predict(self, *, dt_s: float = 0.0, drive_change: float = 0.0) -> None:
         """The shape may have changed: ``drive_change`` the tendon's move since the last call
@@ -182,7 +187,9 @@ class CurvatureFilter:
         ph = self.P @ h
         s = float(h @ ph) + var_rad2
         gain = ph / s
-        self.x = np.clip(self.x + gain * (own_bend_rad - float(h @ self.x)), 0.0, None)
+        innovation = own_bend_rad - float(h @ self.x)
+        self.recent_nis.append(innovation * innovation / s)
+        self.x = np.clip(self.x + gain * innovation, 0.0, None)
         self.P = self.P - np.outer(gain, ph)
         self.P = 0.5 * (self.P + self.P.T)
         self.readings += 1

@@ -82,6 +82,10 @@ class FusedTrial:
     deepest_mm: FloatArray
     shown: BoolArray
     r90_mm: FloatArray | None  # the fusion's own radii (ScanFusion.r90_mm) when calibrated
+    # Diagnostics for the alternatives (scan_intervals_alternatives): the opposite bend (rad)
+    # and the mean NIS of the filter's latest updates, per row.
+    opposite_rad: FloatArray
+    nis_mean: FloatArray
 
 
 def fuse_with_sd(trial: Trial, model: ReadingModel, *, max_steps: int = DEFAULT_MAX_STEPS
@@ -93,6 +97,8 @@ def fuse_with_sd(trial: Trial, model: ReadingModel, *, max_steps: int = DEFAULT_
     sd = np.empty((trial.rows, N_JOINTS))
     uneven = np.empty(trial.rows)
     deepest = np.empty(trial.rows)
+    opposite = np.empty(trial.rows)
+    nis = np.full(trial.rows, np.nan)
     shown = np.zeros(trial.rows, dtype=bool)
     calibrated = model.scan_intervals() is not None
     r90 = np.full((trial.rows, N_JOINTS), np.nan)
@@ -104,11 +110,16 @@ def fuse_with_sd(trial: Trial, model: ReadingModel, *, max_steps: int = DEFAULT_
         sd[i] = fusion.filter.joint_sd_mm()
         uneven[i] = fusion.filter.uneven_bend_rad()
         deepest[i] = fusion.deepest_mm
+        theta = fusion.filter.notch_rad()
+        opposite[i] = min(float(theta[theta > 0].sum()), float(-theta[theta < 0].sum()))
+        if fusion.filter.recent_nis:
+            nis[i] = float(np.mean(fusion.filter.recent_nis))
         if calibrated:
             got = fusion.r90_mm()
             if got is not None:
                 r90[i] = got
-    return FusedTrial(joints, sd, uneven, deepest, shown, r90 if calibrated else None)
+    return FusedTrial(joints, sd, uneven, deepest, shown, r90 if calibrated else None, opposite,
+                      nis)
 
 
 def _scan_trials(path: Path) -> list[Trial]:
@@ -129,6 +140,8 @@ class ScoredRows:
     uneven_rad: FloatArray
     deepest_mm: FloatArray
     r90_mm: FloatArray | None
+    opposite_rad: FloatArray
+    nis_mean: FloatArray
 
     @property
     def whole_body_read(self) -> BoolArray:
@@ -140,7 +153,8 @@ def _errors(trials: Sequence[Trial], model: ReadingModel, max_steps: int,
     """Per shown row (``only_swept``: and after its level's sweep): errors and covariates."""
     truth: list[FloatArray] = []
     pred: list[FloatArray] = []
-    parts: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]] = []
+    parts: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None, FloatArray,
+                      FloatArray]] = []
     rows: list[int] = []
     for t in trials:
         fused = fuse_with_sd(t, model, max_steps=max_steps)
@@ -148,7 +162,8 @@ def _errors(trials: Sequence[Trial], model: ReadingModel, max_steps: int,
         truth.append(t.joints_mm[keep].reshape(-1, 2 * N_JOINTS))
         pred.append(fused.joints_mm[keep].reshape(-1, 2 * N_JOINTS))
         parts.append((fused.sd_mm[keep], fused.uneven_rad[keep], fused.deepest_mm[keep],
-                      None if fused.r90_mm is None else fused.r90_mm[keep]))
+                      None if fused.r90_mm is None else fused.r90_mm[keep],
+                      fused.opposite_rad[keep], fused.nis_mean[keep]))
         rows.append(int(keep.sum()))
     y = np.concatenate(truth)
     ok = np.all(np.isfinite(y), axis=1)
@@ -160,7 +175,8 @@ def _errors(trials: Sequence[Trial], model: ReadingModel, max_steps: int,
                       np.concatenate([p[1] for p in parts]),
                       np.concatenate([p[2] for p in parts]),
                       None if any(r is None for r in r90s)
-                      else np.concatenate([r for r in r90s if r is not None]))
+                      else np.concatenate([r for r in r90s if r is not None]),
+                      np.concatenate([p[4] for p in parts]), np.concatenate([p[5] for p in parts]))
 
 
 def _candidate_radii(candidate: dict[str, Any], rows: ScoredRows) -> FloatArray:
@@ -193,7 +209,8 @@ def _fit_candidate(errors: FloatArray, sd_mm: FloatArray, uneven_rad: FloatArray
 
 
 def choose(campaigns: Sequence[ScoredRows], grid: Sequence[float | None] = UNEVEN_SCALE_GRID,
-           level: float = INTERVAL_LEVEL) -> dict[str, Any]:
+           level: float = INTERVAL_LEVEL, splits: Sequence[bool] = (False, True)
+           ) -> dict[str, Any]:
     """The calibration: for each candidate (``θ₀`` from ``grid`` × split by phase or not), the
     per-joint split-conformal scales over all calibration rows together, then its coverage of
     each campaign (one shape family each) on every row and on the rows after the whole body
@@ -205,7 +222,7 @@ def choose(campaigns: Sequence[ScoredRows], grid: Sequence[float | None] = UNEVE
               np.concatenate([c.uneven_rad for c in campaigns]),
               np.concatenate([c.whole_body_read for c in campaigns]))
     tried: list[dict[str, Any]] = []
-    for by_phase in (False, True):
+    for by_phase in splits:
         for theta0 in grid:
             candidate = _fit_candidate(*pooled, theta0, by_phase, level)
             if candidate is None:

@@ -24,7 +24,7 @@ def family(rng: np.random.Generator, n: int, *, uneven_hi: float, gain: float) -
     err = np.linalg.norm(rng.normal(size=(n, 5, 2)), axis=2) * spread / np.sqrt(2)
     table = error_table(["t"], [1], [n], ["bend"] * n, np.zeros((n, 10)), np.zeros((n, 10)), True)
     table.errors[:] = err
-    return ScoredRows(table, sd, uneven, deepest, None)
+    return ScoredRows(table, sd, uneven, deepest, None, np.zeros(n), np.ones(n))
 
 
 def coverage(candidate: dict[str, object], rows: ScoredRows, read_only: bool = False) -> float:
