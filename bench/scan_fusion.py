@@ -2,7 +2,8 @@
 
 p50/p99 of one ``ScanFusion.observe`` (prediction plus both sensors' Kalman updates over the
 52-state notch-wise bend), of ``joints_mm`` (integrating the profile into the five joints) and
-of ``joint_sd_mm`` (the joints' SD from the covariance); as the baseline in the same run, one
+of ``joint_sd_mm`` (the joints' SD from the covariance) and of ``r90_mm`` (the streamed radius:
+that SD, the profile's uneven bend, the phase's scale); as the baseline in the same run, one
 ``predict_one`` of the shipped full-shape network (ONNX Runtime, one thread). The scan mode
 makes one reading per stop of a sweep (a few a second), so this is far from its budget; it is
 measured to keep it so.
@@ -61,13 +62,15 @@ def main(argv: list[str] | None = None) -> int:
         "observe": _timed(observe, args.calls),
         "joints_mm": _timed(lambda _: fusion.joints_mm(), args.calls),
         "joint_sd_mm": _timed(lambda _: fusion.filter.joint_sd_mm(), max(100, args.calls // 20)),
+        # The streamed radius: joint_sd_mm plus the uneven bend and the phase's scale.
+        "r90_mm": _timed(lambda _: fusion.r90_mm(), max(100, args.calls // 20)),
     }
     if args.network.is_file():
         net = OnnxModel(args.network, threads=1)
         x = np.stack([adc[:, 0], adc[:, 1], depths, depths], axis=1)
         results["baseline_full_predict_one"] = time_calls(net.predict_one, x, args.calls)
         base = results["baseline_full_predict_one"]["p50_us"]
-        for name in ("observe", "joints_mm", "joint_sd_mm"):
+        for name in ("observe", "joints_mm", "joint_sd_mm", "r90_mm"):
             results[name]["ratio_p50_to_baseline"] = results[name]["p50_us"] / base
     if args.json:
         print(json.dumps(results, indent=2))

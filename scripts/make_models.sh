@@ -16,8 +16,9 @@
 #    all five joints from (R_L, R_R, E_L, E_R, depth_mm) (cdmsense.training.build_depth).
 # 5. The scan fusion's reading model (models/scan-fusion.json) from a scan campaign, seed
 #    $SEED+5, and its scan joints' 90 % intervals (the filter's covariance times a per-joint
-#    scale) calibrated on held-out scan trials, seeds $SEED+7 (a block beside the body:
-#    S-shapes) and $SEED+8 (a tip load) (cdmsense.training.scan_intervals).
+#    scale per sweep phase, widened by the profile's uneven bend) calibrated on held-out scan
+#    trials, seeds $SEED+7 (a block beside the body: S-shapes) and $SEED+8 (a tip load)
+#    (cdmsense.training.scan_intervals).
 # The depth model's intervals are calibrated on a single-sample campaign of its own, seed $SEED+6.
 # Step 2 also calibrates each shipped model's 90 % joint intervals on its held-out trials (into
 # its sidecar) and checks their coverage on a fresh campaign, seed $SEED+3, that no model trains
