@@ -70,17 +70,27 @@ class ScanIntervals:
 
     @classmethod
     def parse(cls, block: Mapping[str, object] | None) -> ScanIntervals | None:
-        """The block's intervals, or None when it has none or a broken scale (never raises)."""
+        """A reading model's ``intervals`` block, or None when it has none or a broken scale
+        (never raises). The block's ``scale`` is the covariance alone (what a reader from before
+        the ``radius`` key streams); its ``radius``, when present and sound, is the calibrated
+        rule (its ``scale`` and the optional ``scale_whole_body`` with ``whole_body_depth_mm``,
+        ``uneven_scale_rad``); a broken ``radius`` falls back to the covariance alone."""
         if not block:
             return None
-        scale = _scale(block.get("scale"))
-        if scale is None:
+        alone = _scale(block.get("scale"))
+        if alone is None:
             return None
-        by_phase = _scale(block.get("scale_whole_body"))
-        depth = _positive(block.get("whole_body_depth_mm"))
+        rule = block.get("radius")
+        if not isinstance(rule, Mapping):
+            return cls(alone)
+        scale = _scale(rule.get("scale"))
+        if scale is None:
+            return cls(alone)
+        by_phase = _scale(rule.get("scale_whole_body"))
+        depth = _positive(rule.get("whole_body_depth_mm"))
         if by_phase is None or depth is None:
             by_phase, depth = None, None
-        return cls(scale, by_phase, _positive(block.get("uneven_scale_rad")), depth)
+        return cls(scale, by_phase, _positive(rule.get("uneven_scale_rad")), depth)
 
     def whole_body_read(self, deepest_mm: float) -> bool:
         """Whether a sweep that reached ``deepest_mm`` since the bend changed counts as read."""

@@ -289,17 +289,25 @@ def calibrate_reading_model(model_path: Path, calibration: Sequence[Path], *,
         sources.append({"path": path.name, "content_sha256": ds.content_sha256,
                         "trials": len(found), "twin": _twin_summary(ds.describe()["twin"])})
     chosen = choose(campaigns)
+    candidates = chosen.pop("candidates")
+    alone = next(c for c in candidates
+                 if c["uneven_scale_rad"] is None and "scale_whole_body" not in c)
     block: dict[str, Any] = {
-        "format": SCAN_INTERVALS_FORMAT, "level": INTERVAL_LEVEL, **chosen,
-        "method": "r90_k = scale_k × SD_k × (1 + uneven / uneven_scale_rad): SD_k the filter's "
-                  "SD of joint k (its notch covariance propagated to the joint), uneven the "
-                  "fused profile's departure from an even bend (rad); scale_k = "
+        "format": SCAN_INTERVALS_FORMAT, "level": INTERVAL_LEVEL,
+        # The covariance alone (scale × SD): what a reader from before "radius" streams.
+        "scale": alone["scale"],
+        "radius": chosen,
+        "candidates": candidates,
+        "method": "radius: r90_k = scale_k × SD_k × (1 + uneven / uneven_scale_rad): SD_k "
+                  "the filter's SD of joint k (its notch covariance propagated to the joint), "
+                  "uneven the fused profile's departure from an even bend (rad); scale_k = "
                   "scale_whole_body_k once the sweep's deepest reading since the bend changed "
                   "passed whole_body_depth_mm (when present), each the ⌈(n+1)·level⌉-th "
                   "smallest of the n scores error_k / (SD_k × (1 + uneven / uneven_scale_rad)) "
                   "of that phase's shown rows of held-out scan trials; uneven_scale_rad (null: "
                   "no inflation) and the phase split: the candidate whose calibration covers "
-                  "each calibration campaign closest to the level",
+                  "each calibration campaign closest to the level; scale (outside radius): "
+                  "the covariance alone, r90_k = scale_k × SD_k, over every shown row",
         "calibration": {"datasets": sources, "trials": len(trials),
                         "rows": int(sum(np.isfinite(c.errors.errors[:, 0]).sum()
                                         for c in campaigns))},
@@ -375,9 +383,7 @@ def check_sets(model_path: Path, sets: dict[str, Path], *,
     block = model.intervals or {}
     return {"format": REPORT_FORMAT, "level": INTERVAL_LEVEL, "target": list(TARGET_COVERAGE),
             "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
-            "scale": scale,
-            **{k: block.get(k) for k in ("scale_whole_body", "whole_body_depth_mm",
-                                         "uneven_scale_rad")},
+            "scale": scale, "radius": block.get("radius"),
             "covariance_alone_scale": None if before is None else before["scale"],
             "calibration": block.get("calibration"),
             "how": "fresh scan campaigns (seeds no model was fitted or calibrated on), each "
@@ -457,10 +463,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "calibrate":
             block = calibrate_reading_model(args.model, args.data, max_steps=args.max_steps)
-            print(f"scan intervals: scale {block['scale']} (× the filter's joint SD), after "
-                  f"the body is read {block.get('scale_whole_body')}, uneven_scale_rad "
-                  f"{block.get('uneven_scale_rad')}, on {block['calibration']['trials']} "
-                  f"held-out scan trials")
+            rule = block["radius"]
+            print(f"scan intervals: scale {rule['scale']} (× the filter's joint SD), after "
+                  f"the body is read {rule.get('scale_whole_body')}, uneven_scale_rad "
+                  f"{rule.get('uneven_scale_rad')}, on {block['calibration']['trials']} "
+                  f"held-out scan trials (the covariance alone: scale {block['scale']})")
             for entry in block["candidates"]:
                 print(f"  θ₀ {entry['uneven_scale_rad']}, by phase "
                       f"{'scale_whole_body' in entry}: coverage per calibration campaign "

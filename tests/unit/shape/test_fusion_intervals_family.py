@@ -29,25 +29,33 @@ def test_an_even_c_is_not_uneven_an_uneven_c_half_its_halves_gap_an_s_its_halves
     assert uneven_bend_rad(np.zeros(26)) == 0.0
 
 
-def test_an_old_block_is_the_covariance_alone_and_broken_keys_fall_back_to_it() -> None:
+def test_an_old_block_is_the_covariance_alone_and_a_broken_radius_falls_back_to_it() -> None:
     sd = np.array([0.2, 0.4, 0.6, 0.8, 1.0])
     old = ScanIntervals.parse({"scale": SCALE})
     assert old is not None and old.uneven_scale_rad is None and old.scale_whole_body is None
     np.testing.assert_allclose(old.radius_mm(sd, 0.3, 86.0), np.array(SCALE) * sd)
-    for broken in ({"uneven_scale_rad": float("nan")}, {"uneven_scale_rad": -1},
-                   {"uneven_scale_rad": True}, {"scale_whole_body": [1.0, 2.0]},
-                   {"scale_whole_body": AFTER},  # without its depth: no phase split
-                   {"scale_whole_body": AFTER, "whole_body_depth_mm": "deep"}):
-        got = ScanIntervals.parse({"scale": SCALE, **broken})
+    for broken in ("x", {}, {"scale": [1.0, 2.0]}, {"scale": [1, 1, float("nan"), 1, 1]}):
+        got = ScanIntervals.parse({"scale": SCALE, "radius": broken})
         assert got is not None
         np.testing.assert_allclose(got.radius_mm(sd, 0.3, 86.0), np.array(SCALE) * sd)
-    for no in (None, {}, {"scale": "x"}, {"scale": [1, 2, 3, 4, -1]}):
+    # A sound radius with a broken optional key drops that key alone.
+    rule = [2 * v for v in SCALE]
+    for partial in ({"uneven_scale_rad": float("nan")}, {"uneven_scale_rad": -1},
+                    {"uneven_scale_rad": True}, {"scale_whole_body": [1.0, 2.0]},
+                    {"scale_whole_body": AFTER},  # without its depth: no phase split
+                    {"scale_whole_body": AFTER, "whole_body_depth_mm": "deep"}):
+        got = ScanIntervals.parse({"scale": SCALE, "radius": {"scale": rule, **partial}})
+        assert got is not None
+        np.testing.assert_allclose(got.radius_mm(sd, 0.3, 86.0), np.array(rule) * sd)
+    for no in (None, {}, {"scale": "x"}, {"scale": [1, 2, 3, 4, -1]},
+               {"radius": {"scale": SCALE}}):
         assert ScanIntervals.parse(no) is None
 
 
 def test_the_radius_inflates_with_the_uneven_bend_and_takes_the_phase_scale_once_read() -> None:
-    iv = ScanIntervals.parse({"scale": SCALE, "scale_whole_body": AFTER,
-                              "uneven_scale_rad": 0.05, "whole_body_depth_mm": 82.0})
+    iv = ScanIntervals.parse({"scale": [9.0] * 5, "radius": {
+        "scale": SCALE, "scale_whole_body": AFTER, "uneven_scale_rad": 0.05,
+        "whole_body_depth_mm": 82.0}})
     assert iv is not None
     sd = np.array([0.2, 0.4, 0.6, 0.8, 1.0])
     np.testing.assert_allclose(iv.radius_mm(sd, 0.0, 40.0), np.array(SCALE) * sd)
@@ -65,8 +73,9 @@ def _model(intervals: dict[str, object] | None) -> ReadingModel:
 
 
 def test_the_fusion_streams_the_formula_and_its_phase_restarts_when_the_bend_changes() -> None:
-    block = {"scale": SCALE, "scale_whole_body": AFTER, "uneven_scale_rad": 0.05,
-             "whole_body_depth_mm": 82.0}
+    block = {"scale": [9.0] * 5, "radius": {"scale": SCALE, "scale_whole_body": AFTER,
+                                            "uneven_scale_rad": 0.05,
+                                            "whole_body_depth_mm": 82.0}}
     fusion = ScanFusion(_model(block), max_steps=1440)
     iv = ScanIntervals.parse(block)
     assert iv is not None

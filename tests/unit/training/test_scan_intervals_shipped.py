@@ -22,12 +22,15 @@ def test_the_shipped_calibration_is_the_one_the_daemon_reads() -> None:
     intervals = model.scan_intervals()
     assert intervals is not None
     block = json.loads(MODEL.read_text())["intervals"]
-    assert list(intervals.scale) == block["scale"]
-    assert intervals.uneven_scale_rad == block.get("uneven_scale_rad")
-    assert (intervals.scale_whole_body is None) == (block.get("scale_whole_body") is None)
-    # The covariance alone is among the candidates it tried (the report's "before").
-    assert any(c["uneven_scale_rad"] is None and "scale_whole_body" not in c
-               for c in block["candidates"])
+    rule = block["radius"]
+    assert list(intervals.scale) == rule["scale"]
+    assert intervals.uneven_scale_rad == rule.get("uneven_scale_rad")
+    assert (intervals.scale_whole_body is None) == (rule.get("scale_whole_body") is None)
+    # The block's own scale is the covariance alone, the first candidate it tried (what a
+    # reader from before the radius key streams, and the report's "before").
+    alone = [c for c in block["candidates"]
+             if c["uneven_scale_rad"] is None and "scale_whole_body" not in c]
+    assert [c["scale"] for c in alone] == [block["scale"]]
 
 
 @pytest.mark.parametrize("report", REPORTS)
