@@ -106,6 +106,10 @@ def compare(model_path: Path, calibration: Sequence[Path], sets: dict[str, Path]
     return {"format": REPORT_FORMAT, "level": INTERVAL_LEVEL, "target": list(TARGET_COVERAGE),
             "calibration": [p.name for p in calibration],
             "sets": {name: p.name for name, p in sets.items()},
+            # The filter's consistency per set: the median over the shown rows of the mean NIS
+            # of its latest updates (cdmsense.shape.fusion.NIS_WINDOW).
+            "nis_median": {name: round(float(np.nanmedian(parts["every_shown_row"].nis_mean)), 4)
+                           for name, parts in scored.items()},
             "how": "each alternative's per-joint factors calibrated on the calibration "
                    "campaigns, scored on the fresh ones; 95 % CI: bootstrap by trial; a "
                    "property of the twin", "alternatives": out}
