@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -44,12 +45,14 @@ from cdmsense.geometry import (
     RFS_ACTIVE_LENGTH_MM,
     marker_depth_mm,
 )
+from cdmsense.shape.fusion_intervals import ScanIntervals, uneven_bend_rad
 
 FloatArray = npt.NDArray[np.float64]
 Side = Literal["L", "R"]
 SIDE_SIGN: dict[Side, float] = {"L": 1.0, "R": -1.0}
 MARKER_ARCS_MM: tuple[float, ...] = tuple(marker_depth_mm(n) for n in MARKER_NOTCHES)
 READING_MODEL_FORMAT = "cdmsense-scan-reading-model/1"
+NIS_WINDOW = 24  # updates (two a stop): about a sweep one way
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,6 +153,9 @@ class CurvatureFilter:
         self.x = np.zeros(2 * n)
         self.P = self.tuning.prior_sd_rad ** 2 * self._corr + self.tuning.jitter * np.eye(2 * n)
         self.readings = 0
+        # The latest updates' normalised innovations squared (innovation² / its predicted
+        # variance): the filter's consistency, a diagnostic (docs/training.md, scan intervals).
+        self.recent_nis: deque[float] = deque(maxlen=NIS_WINDOW)
 
     def predict(self, *, dt_s: float = 0.0, drive_change: float = 0.0) -> None:
         """The shape may have changed: ``drive_change`` the tendon's move since the last call
@@ -181,7 +187,9 @@ class CurvatureFilter:
         ph = self.P @ h
         s = float(h @ ph) + var_rad2
         gain = ph / s
-        self.x = np.clip(self.x + gain * (own_bend_rad - float(h @ self.x)), 0.0, None)
+        innovation = own_bend_rad - float(h @ self.x)
+        self.recent_nis.append(innovation * innovation / s)
+        self.x = np.clip(self.x + gain * innovation, 0.0, None)
         self.P = self.P - np.outer(gain, ph)
         self.P = 0.5 * (self.P + self.P.T)
         self.readings += 1
@@ -199,6 +207,11 @@ class CurvatureFilter:
         p = self.P
         var = np.diag(p)[:n] + np.diag(p)[n:] - 2 * np.diag(p[:n, n:])
         return np.asarray(np.sqrt(np.clip(var, 0.0, None)), dtype=np.float64)
+
+    def uneven_bend_rad(self) -> float:
+        """The fused profile's departure from an even bend (rad,
+        :func:`~cdmsense.shape.fusion_intervals.uneven_bend_rad`)."""
+        return uneven_bend_rad(self.notch_rad())
 
     def curvature_per_mm(self) -> FloatArray:
         """The curvature profile κ(s) along the body, per notch (rad/mm)."""
@@ -244,8 +257,9 @@ class ReadingModel:
     var_rad2: dict[str, float]
     baseline_depth_mm: float = 1.5  # readings this shallow (or less) are a sweep's baseline
     trained_on: dict[str, object] = field(default_factory=dict)
-    # The scan joints' 90 % intervals (issue 15): joint k's radius is ``scale_k`` times the
-    # filter's SD of that joint (:meth:`CurvatureFilter.joint_sd_mm`), ``scale_k`` calibrated
+    # The scan joints' 90 % intervals (issue 15): joint k's radius is ``scale_k`` (per phase)
+    # times the filter's SD of that joint (:meth:`CurvatureFilter.joint_sd_mm`), inflated by the
+    # fused profile's uneven bend (cdmsense.shape.fusion_intervals), the scales calibrated
     # split-conformal on held-out scan trials (cdmsense.training.scan_intervals). None: no
     # calibrated interval (an older reading model file).
     intervals: dict[str, object] | None = None
@@ -257,6 +271,11 @@ class ReadingModel:
             return None
         out = [float(v) for v in raw]
         return out if all(math.isfinite(v) and v > 0 for v in out) else None
+
+    def scan_intervals(self) -> ScanIntervals | None:
+        """The calibrated scan intervals (None: none, or a broken block)."""
+        block = self.intervals
+        return ScanIntervals.parse(block if isinstance(block, dict) else None)
 
     def own_bend(self, side: Side, own_rel: float, other_rel: float) -> float:
         w = np.asarray(self.weights[side], dtype=np.float64)
@@ -294,12 +313,16 @@ class ScanFusion:
         self._baseline: dict[Side, float] | None = None
         self._drive: float | None = None
         self._t_s: float | None = None
+        # The deepest tip reading (encoder, mm) since the bend last changed: whether the sweep
+        # has read the whole body at this bend (the intervals' phase).
+        self.deepest_mm = 0.0
 
     def reset(self) -> None:
         self.filter.reset()
         self._baseline = None
         self._drive = None
         self._t_s = None
+        self.deepest_mm = 0.0
 
     def observe(self, *, t_s: float, rl: float, rr: float, el_mm: float, er_mm: float,
                 ma: int, mb: int) -> bool:
@@ -309,6 +332,10 @@ class ScanFusion:
         change = 0.0 if self._drive is None else abs(drive - self._drive)
         dt = 0.0 if self._t_s is None else max(0.0, t_s - self._t_s)
         self._drive, self._t_s = drive, t_s
+        if change * self.max_steps >= 0.5:  # a step or more: a new bend, not read yet
+            self.deepest_mm = 0.0
+        if math.isfinite(el_mm) and math.isfinite(er_mm):
+            self.deepest_mm = max(self.deepest_mm, el_mm, er_mm)
         self.filter.predict(dt_s=dt, drive_change=change)
         if max(el_mm, er_mm) <= self.model.baseline_depth_mm:
             self._baseline = {"L": rl, "R": rr}
@@ -325,9 +352,13 @@ class ScanFusion:
         return self.filter.joints_mm()
 
     def r90_mm(self) -> FloatArray | None:
-        """Each joint's calibrated 90 % radius now (mm): the model's per-joint scale times the
-        filter's joint SD, propagated from the notch covariance; None without a calibration."""
-        scale = self.model.r90_scale()
-        if scale is None:
+        """Each joint's calibrated 90 % radius now (mm): the model's per-joint scale (per
+        phase: before or after the sweep has read the whole body at this bend) times the
+        filter's joint SD, inflated by the fused profile's uneven bend
+        (:meth:`~cdmsense.shape.fusion_intervals.ScanIntervals.radius_mm`); None without a
+        calibration."""
+        intervals = self.model.scan_intervals()
+        if intervals is None:
             return None
-        return np.asarray(scale, dtype=np.float64) * self.filter.joint_sd_mm()
+        return intervals.radius_mm(self.filter.joint_sd_mm(), self.filter.uneven_bend_rad(),
+                                   self.deepest_mm)
