@@ -80,9 +80,17 @@ class HistoryOnnxModel:
         self.threads = threads
         self._check_io()
         self._input = self.sidecar.input_name
-        self._outputs = [self.sidecar.output_name, STATE_OUT]
+        # The graph reads and writes these buffers in place (IO binding): no array is made per
+        # estimate, which takes ~4 µs off the p50 and about a third off the p99 against
+        # session.run (bench/inference.py). The state ping-pongs between two buffers, one
+        # binding per direction; `_cur` is the one the next estimate reads.
         self._buf = np.zeros((1, 4), dtype=np.float32)
-        self._state = np.zeros((1, self.width), dtype=np.float32)
+        self._out = np.zeros((1, self.sidecar.output_width), dtype=np.float32)
+        self._states = (np.zeros((1, self.width), dtype=np.float32),
+                        np.zeros((1, self.width), dtype=np.float32))
+        self._bindings = tuple(self._binding(self._states[k], self._states[1 - k])
+                               for k in (0, 1))
+        self._cur = 0
         # A history over rows (a TCN's buffer) keeps the state the graph returns only every
         # `stride_samples` calls, so its buffer spans the time of the rows it was trained on;
         # a rate-independent state (the play) keeps it every call (stride 1, the default).
@@ -92,7 +100,7 @@ class HistoryOnnxModel:
         for _ in range(8):  # a trial run: finite outputs, a state of the declared shape
             out = self.predict_one(512.0, 512.0, 50.0, 50.0)
         if out.shape != (self.sidecar.output_width,) or not np.all(np.isfinite(out)) \
-                or not np.all(np.isfinite(self._state)):
+                or not np.all(np.isfinite(self._states[self._cur])):
             raise ModelError(f"{self.path.name}: a trial inference gave {out.shape} {out[:4]}, "
                              f"not {self.sidecar.output_width} finite values")
         for _ in range(32):  # the first calls of a fresh session are ~10x slower
@@ -111,7 +119,17 @@ class HistoryOnnxModel:
     @property
     def state(self) -> np.ndarray:
         """A copy of the current state (``[1, S]`` float32; zeros: no history)."""
-        return self._state.copy()
+        return self._states[self._cur].copy()
+
+    def _binding(self, state_in: np.ndarray, state_out: np.ndarray) -> Any:
+        """A binding of the fixed buffers: the readings and ``state_in`` in, the output row
+        and ``state_out`` out."""
+        binding = self._session.io_binding()
+        for name, buf in ((self._input, self._buf), (STATE_IN, state_in)):
+            binding.bind_input(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
+        for name, buf in ((self.sidecar.output_name, self._out), (STATE_OUT, state_out)):
+            binding.bind_output(name, "cpu", 0, np.float32, list(buf.shape), buf.ctypes.data)
+        return binding
 
     def _check_io(self) -> None:
         sc = self.sidecar
@@ -136,7 +154,7 @@ class HistoryOnnxModel:
 
     def reset(self) -> None:
         """Forget the history: the next sample starts it afresh."""
-        self._state = np.zeros((1, self.width), dtype=np.float32)
+        self._states[self._cur].fill(0.0)
         self._tick = 0
         self.resets += 1
 
@@ -152,16 +170,17 @@ class HistoryOnnxModel:
         buf[0, 1] = rr
         buf[0, 2] = el_mm
         buf[0, 3] = er_mm
-        out, state = self._session.run(self._outputs, {self._input: buf,
-                                                       STATE_IN: self._state})
+        self._session.run_with_iobinding(self._bindings[self._cur])
+        # Keeping the new state is reading the other buffer next time; not keeping it leaves
+        # the graph to overwrite that buffer again.
         if self.stride == 1:
-            self._state = state
+            self._cur ^= 1
         else:
             self._tick += 1
             if self._tick >= self.stride:
                 self._tick = 0
-                self._state = state
-        return out[0]
+                self._cur ^= 1
+        return self._out[0].copy()
 
     def predict_sequence(self, x: np.ndarray) -> np.ndarray:
         """Rows of one trial in order, from no history: the outputs (float64), one per row

@@ -405,18 +405,33 @@ def evaluate(model_path: Path, train_data: Path, fresh_data: Path, fast_path: Pa
     }
 
 
+DAEMON_ROW = "history (Estimator.note_seq + predict, as the stream calls it)"
+
+
+def median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Of several timing runs, the one whose daemon-path p99 is the median (the upper one of
+    an even count), with every run's p99 beside it: one run's p99 on a shared virtual machine
+    moves by tens of µs between runs, so a single run can be picked to pass or to fail."""
+    p99s = [r["rows"][DAEMON_ROW]["p99_us"] for r in runs]
+    order = sorted(range(len(runs)), key=lambda i: p99s[i])
+    chosen = dict(runs[order[len(order) // 2]])
+    chosen["runs"] = len(runs)
+    chosen["runs_p99_us"] = [round(v, 1) for v in p99s]
+    return chosen
+
+
 def retime(report: dict[str, Any], model_path: Path, fresh_data: Path, fast_path: Path | None,
-           calls: int) -> dict[str, Any]:
+           calls: int, runs: int = 1) -> dict[str, Any]:
     """The report with its timing (and the p99 target) measured again, accuracy untouched:
-    latency on a shared machine depends on its load, so it can be re-measured when quiet."""
+    latency on a shared machine depends on its load, so it can be re-measured when quiet;
+    with ``runs`` > 1 the target is judged on the median run (:func:`median_run`)."""
     history = HistoryOnnxModel(model_path)
     if history.sidecar.raw["onnx_sha256"] != report["model"]["sha256"]:
         raise SystemExit(f"{model_path} is not the model this report scored (sha256 differs)")
     fast = OnnxModel(fast_path) if fast_path is not None else None
     x = np.concatenate([t.inputs for t in load_dataset(fresh_data).trials])
-    times = timing(history, fast, x, calls)
-    p99 = times["rows"]["history (Estimator.note_seq + predict, as the stream calls it)"][
-        "p99_us"]
+    times = median_run([timing(history, fast, x, calls) for _ in range(max(1, runs))])
+    p99 = times["rows"][DAEMON_ROW]["p99_us"]
     out = dict(report)
     out["timing"] = times
     out["targets"] = dict(report["targets"]) | {
@@ -478,6 +493,9 @@ def targets_markdown(report: dict[str, Any]) -> str:
     cpu_row = report["timing"]["rows"].get(
         "history (Estimator.note_seq + predict), thread CPU time")
     cpu = "" if cpu_row is None else f"; its thread CPU time p99 {cpu_row['p99_us']:.1f} µs"
+    every = report["timing"].get("runs_p99_us") or []
+    runs = "" if len(every) < 2 else (
+        f", the median of {len(every)} runs (their p99s {min(every):.1f}–{max(every):.1f} µs)")
     return "\n".join([
         "| target | measured | met |", "|---|---|---|",
         f"| straightening rows: the history model's error ≥ {100 * red['target']:.0f} % below "
@@ -485,7 +503,7 @@ def targets_markdown(report: dict[str, Any]) -> str:
         f"{-100 * red['value']:+.1f} % [{-100 * hi:+.1f}, {-100 * lo:+.1f}] | "
         f"{'yes' if red['met'] else '**no**'} |",
         f"| p99 per estimate in the daemon, one thread ≤ {p99['target']:.0f} µs | "
-        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}){cpu} | "
+        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}){runs}{cpu} | "
         f"{'yes' if p99['met'] else '**no**'} |"])
 
 
@@ -502,6 +520,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-tcn", action="store_true", help="skip the TCN comparator")
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per row")
     parser.add_argument("--out", type=Path, help="write the report JSON here")
+    parser.add_argument("--runs", type=int, default=1,
+                        help="with --retime: timing runs; the target is judged on the median")
     parser.add_argument("--retime", type=Path, metavar="REPORT",
                         help="only measure the latency again into this report (written to "
                              "--out, or back to REPORT); --train-data is then not read")
@@ -509,7 +529,7 @@ def main(argv: list[str] | None = None) -> int:
     fast = args.fast if str(args.fast) and args.fast.is_file() else None
     if args.retime is not None:
         report = retime(json.loads(args.retime.read_text()), args.model, args.fresh, fast,
-                        args.calls)
+                        args.calls, args.runs)
         (args.out or args.retime).write_text(json.dumps(report, indent=2) + "\n")
         print(timing_markdown(report))
         print()

@@ -146,3 +146,28 @@ def test_a_stride_keeps_the_state_every_n_samples(tmp_path: Path) -> None:
 def test_a_bad_stride_is_refused(tmp_path: Path, stride: Any) -> None:
     with pytest.raises(ModelError, match="stride_samples"):
         HistoryOnnxModel(write_counter(tmp_path, stride=stride))
+
+
+def test_the_bound_buffers_answer_as_session_run_does_on_the_shipped_model() -> None:
+    """The IO-bound estimate equals a plain ``session.run`` with the state kept by hand, every
+    ``stride_samples`` calls, and each answer is the caller's own array."""
+    import onnxruntime as ort
+
+    path = Path(__file__).resolve().parents[3] / "models" / "history.onnx"
+    model = HistoryOnnxModel(path)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    state = np.zeros((1, model.width), dtype=np.float32)
+    rows = np.random.default_rng(3).uniform([400, 400, 30, 30], [620, 620, 90, 90], (70, 4))
+    answers = []
+    for i, r in enumerate(rows):
+        got = model.predict_one(*map(float, r))
+        want, new_state = session.run(None, {"rfs_encoders": r[None].astype(np.float32),
+                                             "state_in": state})
+        if (i + 1) % model.stride == 0:
+            state = new_state
+        np.testing.assert_array_equal(got, want[0])
+        answers.append(got)
+    assert model.stride > 1 and len({a.tobytes() for a in answers}) == len(answers)
+    np.testing.assert_array_equal(model.state, state)
+    model.reset()
+    assert not model.state.any()
