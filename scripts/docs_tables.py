@@ -381,6 +381,19 @@ def table_history(kind: str) -> Callable[[], str]:
     return render
 
 
+def table_history_ablation(kind: str) -> Callable[[], str]:
+    """Issue 15 item 2: where history helps, the TCN against the stateless network per input
+    subset (docs/data/history-ablation.json, scripts/evaluate_history_ablation.sh)."""
+
+    def render() -> str:
+        from cdmsense.training.history_ablation import markdown, targets_markdown
+
+        report = _load("docs/data/history-ablation.json")
+        return {"accuracy": markdown, "targets": targets_markdown}[kind](report)
+
+    return render
+
+
 def table_new_unit(render: Callable[[dict[str, Any]], str]) -> Callable[[], str]:
     """Issue 15's new sensor unit (``scripts/new_unit.py`` writes the report)."""
     return lambda: render(_load("docs/data/new_unit/report.json"))
@@ -438,6 +451,8 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "history-reductions": table_history("reductions"),
     "history-residuals": table_history("residuals"),
     "history-residual-bins": table_history("residual-bins"),
+    "history-ablation": table_history_ablation("accuracy"),
+    "history-ablation-targets": table_history_ablation("targets"),
     "intervals": table_intervals("models/intervals.json"),
     "intervals-fresh30": table_intervals("docs/data/intervals-fresh30.json"),
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),

@@ -155,16 +155,19 @@ def class_summary(errors: dict[str, list[FloatArray]], masks: list[npt.NDArray[n
 # --- comparators --------------------------------------------------------------------------
 
 
-def train_stateless(train: list[Trial], validation: list[Trial], config: TrainConfig
-                    ) -> TrialPredict:
-    """The history model's recipe on the readings alone (the same size, split and seed)."""
+def train_stateless(train: list[Trial], validation: list[Trial], config: TrainConfig,
+                    features: Callable[[Trial], FloatArray] | None = None) -> TrialPredict:
+    """The history model's recipe on the readings alone (the same size, split and seed);
+    ``features``: each trial's columns (default its four readings; an input ablation's
+    subset, :mod:`~cdmsense.training.history_ablation`)."""
     from cdmsense.training.export import torch_predict
 
-    fitted = fit_network(np.concatenate([t.inputs for t in train]), targets_of(train, "fast"),
-                         np.concatenate([t.inputs for t in validation]),
+    cols: Callable[[Trial], FloatArray] = features or (lambda t: t.inputs)
+    fitted = fit_network(np.concatenate([cols(t) for t in train]), targets_of(train, "fast"),
+                         np.concatenate([cols(t) for t in validation]),
                          targets_of(validation, "fast"), replace(config, name="stateless"),
                          progress=False)
-    return lambda t: torch_predict(fitted.module, t.inputs)
+    return lambda t: torch_predict(fitted.module, cols(t))
 
 
 def train_play_variant(train: list[Trial], validation: list[Trial], config: TrainConfig,

@@ -59,12 +59,13 @@ def state_width(window: int = WINDOW) -> int:
     return 1 + 4 * (window - 1)
 
 
-def windows(x: FloatArray, window: int = WINDOW) -> FloatArray:
-    """One trial's rows ``(n, 4)`` -> ``(n, window, 4)``: each row with the ``window - 1``
-    before it, oldest first; the first row repeated before the trial's start (no history)."""
-    x = np.asarray(x, dtype=np.float64).reshape(-1, 4)
+def windows(x: FloatArray, window: int = WINDOW, inputs: int = 4) -> FloatArray:
+    """One trial's rows ``(n, inputs)`` -> ``(n, window, inputs)``: each row with the
+    ``window - 1`` before it, oldest first; the first row repeated before the trial's start (no
+    history). ``inputs``: the columns per row (4 readings; fewer for an input ablation)."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, inputs)
     if len(x) == 0:
-        return np.zeros((0, window, 4))
+        return np.zeros((0, window, inputs))
     padded = np.concatenate([np.repeat(x[:1], window - 1, axis=0), x])
     idx = np.arange(len(x))[:, None] + np.arange(window)[None, :]
     return np.asarray(padded[idx])
@@ -78,24 +79,27 @@ class FittedTcn:
     best_val: float
     seconds: float
     history: Any = None  # cdmsense.training.train.History: per-epoch losses (Fig. 6)
+    # The columns it was trained on, per trial (None: the four readings); an input ablation's
+    # subset (training/history_ablation.py). The streaming export takes the four readings only.
+    features: Callable[[Trial], FloatArray] | None = None
 
 
 def build_tcn(channels: int = CHANNELS, head_width: int = 128,
-              dilations: tuple[int, ...] = DILATIONS) -> Any:
+              dilations: tuple[int, ...] = DILATIONS, inputs: int = 4) -> Any:
     import torch
     from torch import nn
 
     from cdmsense.training.network import CalibrationNet
 
     class CausalTcn(nn.Module):
-        """Whitened windows ``[B, W, 4]`` -> the normalised joint ``[B, 2]``."""
+        """Whitened windows ``[B, W, inputs]`` -> the normalised joint ``[B, 2]``."""
 
         def __init__(self) -> None:
             super().__init__()
-            ins = [4, *([channels] * (len(dilations) - 1))]
+            ins = [inputs, *([channels] * (len(dilations) - 1))]
             self.convs = nn.ModuleList(nn.Conv1d(i, channels, kernel_size=2, dilation=d)
                                        for i, d in zip(ins, dilations, strict=True))
-            self.head = CalibrationNet(2, head_width, inputs=4 + channels)
+            self.head = CalibrationNet(2, head_width, inputs=inputs + channels)
 
         def forward(self, z: Any) -> Any:
             h = z.transpose(1, 2)
@@ -108,9 +112,11 @@ def build_tcn(channels: int = CHANNELS, head_width: int = 128,
 
 def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
             epochs: int = TCN_EPOCHS, channels: int = CHANNELS,
-            say: Callable[[str], None] | None = None) -> FittedTcn:
+            say: Callable[[str], None] | None = None,
+            features: Callable[[Trial], FloatArray] | None = None) -> FittedTcn:
     """Adam on the normalised MSE over rows' windows, one-cycle rate, the fast recipe's batch,
-    rate and input noise, the best validation epoch kept."""
+    rate and input noise, the best validation epoch kept. ``features``: each trial's columns
+    (default its four readings; an input ablation passes a subset)."""
     import torch
     from torch import nn
 
@@ -119,8 +125,10 @@ def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
     t0 = time.perf_counter()
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
-    x_tr = np.concatenate([windows(t.inputs) for t in train])
-    x_va = np.concatenate([windows(t.inputs) for t in validation])
+    cols = features or _readings
+    n_in = cols(train[0]).shape[1]
+    x_tr = np.concatenate([windows(cols(t), inputs=n_in) for t in train])
+    x_va = np.concatenate([windows(cols(t), inputs=n_in) for t in validation])
     y_tr, y_va = targets_of(train, "fast"), targets_of(validation, "fast")
     norm = fit_normalisation(x_tr[:, -1, :], y_tr)
 
@@ -130,7 +138,7 @@ def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
     def z_out(y: FloatArray) -> Any:
         return torch.tensor((y - norm.y_mean) / norm.y_scale, dtype=torch.float32)
 
-    net = build_tcn(channels, config.resolved_width)
+    net = build_tcn(channels, config.resolved_width, inputs=n_in)
     xt, yt, xv, yv = z_in(x_tr), z_out(y_tr), z_in(x_va), z_out(y_va)
     batches = math.ceil(len(xt) / config.batch_size)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -189,16 +197,24 @@ def fit_tcn(train: list[Trial], validation: list[Trial], config: TrainConfig, *,
             return self.net(torch.matmul(w - x_mean, x_whiten)) * self.y_scale + self.y_mean
 
     return FittedTcn(Raw().eval(), parameter_count(net), best_epoch, best,
-                     round(time.perf_counter() - t0, 1), curve)
+                     round(time.perf_counter() - t0, 1), curve, features)
+
+
+def _readings(t: Trial) -> FloatArray:
+    return t.inputs
 
 
 def tcn_predict(fitted: FittedTcn) -> Callable[[Trial], FloatArray]:
     """Score a trial's rows in order through the windowed module (no export)."""
     import torch
 
+    cols = fitted.features or _readings
+
     def predict(t: Trial) -> FloatArray:
+        x = cols(t)
+        w = windows(x, inputs=x.shape[1])
         with torch.no_grad():
-            out = fitted.module(torch.tensor(windows(t.inputs), dtype=torch.float32)).numpy()
+            out = fitted.module(torch.tensor(w, dtype=torch.float32)).numpy()
         return np.asarray(out, dtype=np.float64)
 
     return predict
@@ -233,6 +249,9 @@ def step_module(fitted: FittedTcn, window: int = WINDOW) -> Any:
     import torch
     from torch import nn
 
+    if fitted.features is not None:
+        raise ValueError("the streaming graph takes the four readings: a TCN trained on an "
+                         "input subset is for the ablation only, not for export")
     raw = fitted.module
     net = raw.net
     mean = raw.x_mean.detach().double()

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Where history helps (docs/training.md, "History-aware", "Which inputs carry the branch"): the
+# TCN against the stateless network of the same size and budget on input subsets (RFS only,
+# encoders only, all four), trained on the history model's campaign (rebuilt byte for byte as
+# `make model` makes it: seed $SEED+2, $MIXED_REPEATS repeats) and scored on the fresh
+# mixed-pattern campaign of scripts/evaluate_history.sh (seed $FRESH_SEED, 4 repeats, 20 trials
+# none of the models saw); `python -m cdmsense.training.history_ablation` writes
+# docs/data/history-ablation.json and the docs' tables are regenerated from it.
+#
+# Environment: PYTHON (.venv/bin/python), SEED (0, make model's), MIXED_REPEATS (8),
+# FRESH_SEED (7), WORK (build/history-eval, shared with evaluate_history.sh), REUSE (0; 1 keeps
+# the campaigns in WORK), SUBSETS (rfs,encoders,all), SEEDS (training seeds, 0,1,2),
+# EPOCHS (each arm's budget; empty: the TCN's make-model budget, 24), NICE (19).
+# About 30 s per campaign and 1.5 min per subset and seed on one idle core.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON=${PYTHON:-.venv/bin/python}
+SEED=${SEED:-0}
+MIXED_REPEATS=${MIXED_REPEATS:-8}
+FRESH_SEED=${FRESH_SEED:-7}
+WORK=${WORK:-build/history-eval}
+SUBSETS=${SUBSETS:-rfs,encoders,all}
+SEEDS=${SEEDS:-0,1,2}
+EPOCHS=${EPOCHS:-}
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+RUN=(nice -n "${NICE:-19}" "$PYTHON")
+mkdir -p "$WORK"
+TRAIN="$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
+FRESH="$WORK/fresh/cdmsense-dataset-seed$FRESH_SEED.zip"
+if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ] || [ ! -e "$FRESH" ]; then
+    echo "== the history model's training campaign (seed $((SEED + 2)), $MIXED_REPEATS repeats)"
+    "${RUN[@]}" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
+        --repeats "$MIXED_REPEATS" --pattern mixed
+    echo "== fresh mixed-pattern campaign, seed $FRESH_SEED"
+    "${RUN[@]}" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
+        --repeats 4 --pattern mixed
+fi
+"${RUN[@]}" -m cdmsense.training.history_ablation --train-data "$TRAIN" --fresh "$FRESH" \
+    --subsets "$SUBSETS" --seeds "$SEEDS" ${EPOCHS:+--epochs "$EPOCHS"} \
+    --out docs/data/history-ablation.json
+"$PYTHON" scripts/docs_tables.py
