@@ -128,10 +128,10 @@ def evaluate(train_data: Path, fresh_data: Path, *, subsets: Sequence[str] = tup
              config: TrainConfig | None = None) -> dict[str, Any]:
     """Train both arms per subset and seed, score the fresh trials, summarise (``config``:
     another recipe than the history model's, for tests; its epochs are ``epochs``')."""
+    import torch
+
     from cdmsense.training.history import HISTORY_CONFIG
     from cdmsense.training.history_tcn import CHANNELS, DILATIONS, TCN_EPOCHS, WINDOW
-
-    import torch
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
