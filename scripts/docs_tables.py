@@ -381,14 +381,15 @@ def table_history(kind: str) -> Callable[[], str]:
     return render
 
 
-def table_history_ablation(kind: str) -> Callable[[], str]:
+def table_history_ablation(kind: str, rel: str = "docs/data/history-ablation.json"
+                           ) -> Callable[[], str]:
     """Issue 15 item 2: where history helps, the TCN against the stateless network per input
-    subset (docs/data/history-ablation.json, scripts/evaluate_history_ablation.sh)."""
+    subset (``rel``: one budget's report; scripts/evaluate_history_ablation.sh writes them)."""
 
     def render() -> str:
         from cdmsense.training.history_ablation import markdown, targets_markdown
 
-        report = _load("docs/data/history-ablation.json")
+        report = _load(rel)
         return {"accuracy": markdown, "targets": targets_markdown}[kind](report)
 
     return render
@@ -453,6 +454,8 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "history-residual-bins": table_history("residual-bins"),
     "history-ablation": table_history_ablation("accuracy"),
     "history-ablation-targets": table_history_ablation("targets"),
+    "history-ablation-e60-targets": table_history_ablation(
+        "targets", "docs/data/history-ablation-e60.json"),
     "intervals": table_intervals("models/intervals.json"),
     "intervals-fresh30": table_intervals("docs/data/intervals-fresh30.json"),
     "intervals-depth": table_intervals("docs/data/intervals-depth.json"),

@@ -9,9 +9,12 @@
 #
 # Environment: PYTHON (.venv/bin/python), SEED (0, make model's), MIXED_REPEATS (8),
 # FRESH_SEED (7), WORK (build/history-eval, shared with evaluate_history.sh), REUSE (0; 1 keeps
-# the campaigns in WORK), SUBSETS (rfs,encoders,all), SEEDS (training seeds, 0,1,2),
-# EPOCHS (each arm's budget; empty: the TCN's make-model budget, 24), NICE (19).
-# About 30 s per campaign and 1.5 min per subset and seed on one idle core.
+# the campaigns in WORK), SUBSETS (rfs,encoders,all,rfs_no_depth), SEEDS (training seeds,
+# 0,1,2), EPOCHS (each arm's budget: 24, the TCN's make-model budget; report
+# docs/data/history-ablation.json), CHECK_EPOCHS (60, the stateless comparator's budget in
+# evaluate_history.sh: the same ablation again at that budget, report
+# docs/data/history-ablation-e60.json; empty: skip), NICE (19).
+# About 1.5 min per campaign, 0.5-1 min per subset and seed at 24 epochs on a busy 2-core box.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,9 +23,10 @@ SEED=${SEED:-0}
 MIXED_REPEATS=${MIXED_REPEATS:-8}
 FRESH_SEED=${FRESH_SEED:-7}
 WORK=${WORK:-build/history-eval}
-SUBSETS=${SUBSETS:-rfs,encoders,all}
+SUBSETS=${SUBSETS:-rfs,encoders,all,rfs_no_depth}
 SEEDS=${SEEDS:-0,1,2}
-EPOCHS=${EPOCHS:-}
+EPOCHS=${EPOCHS:-24}
+CHECK_EPOCHS=${CHECK_EPOCHS-60}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 RUN=(nice -n "${NICE:-19}" "$PYTHON")
 mkdir -p "$WORK"
@@ -36,7 +40,14 @@ if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ] || [ ! -e "$FRESH" ]; then
     "${RUN[@]}" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
         --repeats 4 --pattern mixed
 fi
+echo "== the ablation at $EPOCHS epochs each arm"
 "${RUN[@]}" -m cdmsense.training.history_ablation --train-data "$TRAIN" --fresh "$FRESH" \
-    --subsets "$SUBSETS" --seeds "$SEEDS" ${EPOCHS:+--epochs "$EPOCHS"} \
+    --subsets "$SUBSETS" --seeds "$SEEDS" --epochs "$EPOCHS" \
     --out docs/data/history-ablation.json
+if [ -n "$CHECK_EPOCHS" ]; then
+    echo "== the budget check: the same ablation at $CHECK_EPOCHS epochs each arm"
+    "${RUN[@]}" -m cdmsense.training.history_ablation --train-data "$TRAIN" --fresh "$FRESH" \
+        --subsets "$SUBSETS" --seeds "$SEEDS" --epochs "$CHECK_EPOCHS" \
+        --out "docs/data/history-ablation-e$CHECK_EPOCHS.json"
+fi
 "$PYTHON" scripts/docs_tables.py

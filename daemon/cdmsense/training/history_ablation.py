@@ -11,6 +11,7 @@ branch. So, per input subset (:data:`SUBSETS`; the columns are chosen by
 * ``rfs``: R_L, R_R and the section's nominal depth (no encoder; the daemon knows the section);
 * ``encoders``: E_L, E_R (no flex sensor);
 * ``all``: the four readings (the shipped model's inputs, retrained here at this budget);
+* ``rfs_no_depth``: R_L, R_R alone (not even the section);
 
 the stateless network (:func:`~cdmsense.training.history_eval.train_stateless`) and the TCN
 (:func:`~cdmsense.training.history_tcn.fit_tcn`) are trained with the same recipe and budget
@@ -55,11 +56,14 @@ SUBSETS: dict[str, tuple[str, str]] = {
     "rfs": ("rfs_section", "R_L, R_R and the section's nominal depth (no encoder)"),
     "encoders": ("encoders", "E_L, E_R (no flex sensor)"),
     "all": ("all", "R_L, R_R, E_L, E_R (the daemon's inputs, as shipped)"),
+    # the flex sensors alone, not even told the section: the depth must come from the readings
+    "rfs_no_depth": ("", "R_L, R_R alone (no encoder, no section)"),
 }
 COLUMNS: dict[str, tuple[str, ...]] = {
     "rfs": ("R_L", "R_R", "section depth (mm)"),
     "encoders": ("E_L", "E_R"),
     "all": ("R_L", "R_R", "E_L", "E_R"),
+    "rfs_no_depth": ("R_L", "R_R"),
 }
 DEFAULT_SEEDS: tuple[int, ...] = (0, 1, 2)
 ARMS = ("stateless", "history")  # class_summary's names: "history" is the TCN
@@ -72,6 +76,8 @@ def columns(subset: str) -> TrialColumns:
     source = SUBSETS[subset][0]
 
     def pick(t: Trial) -> FloatArray:
+        if not source:  # not one of the stateless ablation's subsets
+            return np.asarray(t.inputs[:, :2], dtype=np.float64)
         return ablation.features(t.inputs, np.full(t.rows, t.section, dtype=np.int64), source)
 
     return pick
@@ -252,14 +258,16 @@ def targets_markdown(report: dict[str, Any]) -> str:
     """Issue 15's target (≥ 25 % lower error on straightening rows), per subset, and the
     stateless network's own straightening-vs-bending gap (what the inputs tell of the branch)."""
     lines = ["| inputs | stateless: straightening / bending rows (mm) | TCN vs stateless on "
-             "straightening rows | target ≥ 25 % lower: met |", "|---|---|---|---|"]
+             "straightening rows | on every row | target ≥ 25 % lower: met |",
+             "|---|---|---|---|---|"]
     for subset, s in report["subsets"].items():
         st = s["by_class"]["straighten"]["predictors"]["stateless"]["mean_mm"]
         be = s["by_class"]["bend"]["predictors"]["stateless"]["mean_mm"]
         t = s["target"]
         verdict = ("yes" if t["met_by_interval"] else "by the mean only") if t["met"] else "**no**"
+        every = _change(s["by_class"]["all"]["reduction_vs_stateless"])
         lines.append(f"| {subset}: {', '.join(s['columns'])} | {st:.3f} / {be:.3f} | "
-                     f"{_change(t)} | {verdict} |")
+                     f"{_change(t)} | {every} | {verdict} |")
     return "\n".join(lines)
 
 

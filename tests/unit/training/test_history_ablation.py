@@ -44,6 +44,7 @@ def test_each_subset_keeps_its_columns_in_order() -> None:
     rfs = columns("rfs")(t)
     np.testing.assert_array_equal(rfs[:, :2], np.stack([rl, rr], axis=1))
     np.testing.assert_array_equal(rfs[:, 2], DEFAULT_SECTION_DEPTHS_MM[2])  # section 3's
+    np.testing.assert_array_equal(columns("rfs_no_depth")(t), np.stack([rl, rr], axis=1))
     for name in SUBSETS:
         assert columns(name)(t).shape == (t.rows, len(COLUMNS[name]))
     with pytest.raises(ValueError, match="unknown input subset"):
@@ -117,9 +118,10 @@ def test_the_tables_say_the_change_with_its_sign_and_each_seed() -> None:
     assert straight.endswith("| -50.0 / -10.0 % |")
     assert not any("partial" in r for r in rows)  # a class without rows is left out
     targets = targets_markdown(report).splitlines()
+    # every row: (6·1 + 6·0.7) / 12 = 0.85 mm against 1.0 mm
     assert targets[2] == ("| rfs: R_L, R_R, section depth (mm) | 1.000 / 1.000 | "
-                          "-30.0 % [-30.0, -30.0] | yes |")
-    assert targets[3].endswith("| +0.0 % [+0.0, +0.0] | **no** |")
+                          "-30.0 % [-30.0, -30.0] | -15.0 % [-15.0, -15.0] | yes |")
+    assert targets[3].endswith("| +0.0 % [+0.0, +0.0] | +0.0 % [+0.0, +0.0] | **no** |")
 
 
 def test_the_docs_table_is_regenerated_from_the_report_and_drift_is_caught(
