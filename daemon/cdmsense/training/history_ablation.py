@@ -88,15 +88,20 @@ def train_pair(train: list[Trial], validation: list[Trial], config: TrainConfig,
     """The stateless network and the TCN on one subset, the same recipe and ``epochs``."""
     from cdmsense.training.history_eval import train_stateless
     from cdmsense.training.history_tcn import fit_tcn, tcn_predict
+    from cdmsense.training.network import CalibrationNet, parameter_count
 
     cols = columns(subset)
     cfg = replace(config, epochs=epochs)
+    n_in = cols(train[0]).shape[1]
     t0 = time.perf_counter()
     stateless = train_stateless(train, validation, cfg, features=cols)
     t1 = time.perf_counter()
     tcn = fit_tcn(train, validation, cfg, epochs=epochs, features=cols)
     info = {"stateless_seconds": round(t1 - t0, 1), "tcn_seconds": tcn.seconds,
-            "tcn_best_epoch": tcn.best_epoch, "tcn_parameters": tcn.parameters}
+            "tcn_best_epoch": tcn.best_epoch, "tcn_parameters": tcn.parameters,
+            # the network train_stateless builds (train.build_module) on these columns
+            "stateless_parameters": parameter_count(
+                CalibrationNet(2, cfg.resolved_width, inputs=n_in))}
     return {"stateless": stateless, "history": tcn_predict(tcn)}, info
 
 
