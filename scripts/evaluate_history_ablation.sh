@@ -14,7 +14,8 @@
 # docs/data/history-ablation.json), CHECK_EPOCHS (60, the stateless comparator's budget in
 # evaluate_history.sh: the same ablation again at that budget, report
 # docs/data/history-ablation-e60.json; empty: skip), NICE (19).
-# About 1.5 min per campaign, 0.5-1 min per subset and seed at 24 epochs on a busy 2-core box.
+# On this shared 2-core machine (load 5-11): about 1.5 min per campaign, then 5 min for the
+# four subsets and three seeds at 24 epochs and 7 min at 60 (15-40 s per pair of arms).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

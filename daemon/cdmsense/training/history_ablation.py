@@ -279,8 +279,8 @@ def targets_markdown(report: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description="Where history helps: the TCN against the stateless network of the same "
-                    "size and budget on input subsets (RFS only, encoders only, all four), "
-                    "scored on a fresh campaign per row class.")
+                    "size and budget on input subsets (RFS and the section, encoders only, "
+                    "all four, RFS alone), scored on a fresh campaign per row class (mm).")
     parser.add_argument("--train-data", type=Path, required=True,
                         help="the mixed campaign the history model trains on (make model's)")
     parser.add_argument("--fresh", type=Path, required=True,
