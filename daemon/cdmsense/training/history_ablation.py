@@ -94,10 +94,13 @@ def train_pair(train: list[Trial], validation: list[Trial], config: TrainConfig,
     cfg = replace(config, epochs=epochs)
     n_in = cols(train[0]).shape[1]
     t0 = time.perf_counter()
-    stateless = train_stateless(train, validation, cfg, features=cols)
+    fit_info: dict[str, Any] = {}
+    stateless = train_stateless(train, validation, cfg, features=cols, info=fit_info)
     t1 = time.perf_counter()
     tcn = fit_tcn(train, validation, cfg, epochs=epochs, features=cols)
     info = {"stateless_seconds": round(t1 - t0, 1), "tcn_seconds": tcn.seconds,
+            "stateless_epochs_run": fit_info["epochs_run"],
+            "stateless_best_epoch": fit_info["best_epoch"], "tcn_epochs_run": epochs,
             "tcn_best_epoch": tcn.best_epoch, "tcn_parameters": tcn.parameters,
             # the network train_stateless builds (train.build_module) on these columns
             "stateless_parameters": parameter_count(

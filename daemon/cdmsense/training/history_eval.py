@@ -156,10 +156,12 @@ def class_summary(errors: dict[str, list[FloatArray]], masks: list[npt.NDArray[n
 
 
 def train_stateless(train: list[Trial], validation: list[Trial], config: TrainConfig,
-                    features: Callable[[Trial], FloatArray] | None = None) -> TrialPredict:
+                    features: Callable[[Trial], FloatArray] | None = None,
+                    info: dict[str, Any] | None = None) -> TrialPredict:
     """The history model's recipe on the readings alone (the same size, split and seed);
     ``features``: each trial's columns (default its four readings; an input ablation's
-    subset, :mod:`~cdmsense.training.history_ablation`)."""
+    subset, :mod:`~cdmsense.training.history_ablation`); ``info``, when given, gets the
+    epochs run (early stopping) and the best one."""
     from cdmsense.training.export import torch_predict
 
     cols: Callable[[Trial], FloatArray] = features or (lambda t: t.inputs)
@@ -167,6 +169,8 @@ def train_stateless(train: list[Trial], validation: list[Trial], config: TrainCo
                          np.concatenate([cols(t) for t in validation]),
                          targets_of(validation, "fast"), replace(config, name="stateless"),
                          progress=False)
+    if info is not None:
+        info.update(epochs_run=len(fitted.history.epoch), best_epoch=fitted.best_epoch)
     return lambda t: torch_predict(fitted.module, cols(t))
 
 

@@ -187,6 +187,7 @@ def test_both_arms_train_and_predict_on_a_subset(small_archive: Path) -> None:
         out = predictors[arm](t)
         assert out.shape == (t.rows, 2) and np.isfinite(out).all()
     assert info["tcn_best_epoch"] == 1
+    assert info["stateless_epochs_run"] == info["tcn_epochs_run"] == 1  # the same budget
     # the TCN is the stateless network plus its convolutions (and their 32 channels' inputs)
     assert 0 < info["stateless_parameters"] < info["tcn_parameters"]
     # the TCN's first convolution reads the subset's three columns, not four
