@@ -13,22 +13,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-.venv/bin/python}
-SEED=${SEED:-0}
-MIXED_REPEATS=${MIXED_REPEATS:-8}
-FRESH_SEED=${FRESH_SEED:-7}
-WORK=${WORK:-build/history-eval}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-mkdir -p "$WORK"
-TRAIN="$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
-FRESH="$WORK/fresh/cdmsense-dataset-seed$FRESH_SEED.zip"
-if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ] || [ ! -e "$FRESH" ]; then
-    echo "== the history model's training campaign (seed $((SEED + 2)), $MIXED_REPEATS repeats)"
-    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
-        --repeats "$MIXED_REPEATS" --pattern mixed
-    echo "== fresh mixed-pattern campaign, seed $FRESH_SEED"
-    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
-        --repeats 4 --pattern mixed
-fi
+source scripts/history_campaigns.sh
+history_campaigns
 "$PYTHON" -m cdmsense.training.history_eval --model models/history.onnx --train-data "$TRAIN" \
     --fresh "$FRESH" --fast models/fast.onnx --out docs/data/history.json
 "$PYTHON" scripts/docs_tables.py

@@ -20,27 +20,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-.venv/bin/python}
-SEED=${SEED:-0}
-MIXED_REPEATS=${MIXED_REPEATS:-8}
-FRESH_SEED=${FRESH_SEED:-7}
-WORK=${WORK:-build/history-eval}
 SUBSETS=${SUBSETS:-rfs,encoders,all,rfs_no_depth}
 SEEDS=${SEEDS:-0,1,2}
 EPOCHS=${EPOCHS:-24}
 CHECK_EPOCHS=${CHECK_EPOCHS-60}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 RUN=(nice -n "${NICE:-19}" "$PYTHON")
-mkdir -p "$WORK"
-TRAIN="$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
-FRESH="$WORK/fresh/cdmsense-dataset-seed$FRESH_SEED.zip"
-if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ] || [ ! -e "$FRESH" ]; then
-    echo "== the history model's training campaign (seed $((SEED + 2)), $MIXED_REPEATS repeats)"
-    "${RUN[@]}" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
-        --repeats "$MIXED_REPEATS" --pattern mixed
-    echo "== fresh mixed-pattern campaign, seed $FRESH_SEED"
-    "${RUN[@]}" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
-        --repeats 4 --pattern mixed
-fi
+source scripts/history_campaigns.sh
+history_campaigns nice -n "${NICE:-19}"
 echo "== the ablation at $EPOCHS epochs each arm"
 "${RUN[@]}" -m cdmsense.training.history_ablation --train-data "$TRAIN" --fresh "$FRESH" \
     --subsets "$SUBSETS" --seeds "$SEEDS" --epochs "$EPOCHS" \

@@ -16,25 +16,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-.venv/bin/python}
-SEED=${SEED:-0}
-MIXED_REPEATS=${MIXED_REPEATS:-8}
-FRESH_SEED=${FRESH_SEED:-7}
-WORK=${WORK:-build/history-eval}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-mkdir -p "$WORK"
-TRAIN="$WORK/mixed/cdmsense-dataset-seed$((SEED + 2)).zip"
-FRESH="$WORK/fresh/cdmsense-dataset-seed$FRESH_SEED.zip"
+source scripts/history_campaigns.sh
 SINGLE="$WORK/fresh-single/cdmsense-dataset-seed$FRESH_SEED.zip"
-if [ "${REUSE:-0}" != "1" ] || [ ! -e "$TRAIN" ]; then
-    echo "== the history model's training campaign (seed $((SEED + 2)), $MIXED_REPEATS repeats)"
-    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/mixed" --seed "$((SEED + 2))" \
-        --repeats "$MIXED_REPEATS" --pattern mixed
-fi
-if [ "${REUSE:-0}" != "1" ] || [ ! -e "$FRESH" ]; then
-    echo "== fresh mixed-pattern campaign, seed $FRESH_SEED"
-    "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh" --seed "$FRESH_SEED" \
-        --repeats 4 --pattern mixed
-fi
+history_campaigns
 if [ "${REUSE:-0}" != "1" ] || [ ! -e "$SINGLE" ]; then
     echo "== the same fresh campaign on single samples, seed $FRESH_SEED"
     "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$WORK/fresh-single" \

@@ -4,21 +4,18 @@ stream feeds it sample by sample and streams its estimates; a rig that goes away
 
 from __future__ import annotations
 
-import asyncio
-import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-from websockets.asyncio.client import connect
 
 from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.shape_frames import shape_frames
 
 pytestmark = pytest.mark.slow
 
@@ -47,23 +44,16 @@ def status(client: httpx.Client) -> dict[str, Any]:
     return dict(client.get("/api/status").json())
 
 
+def fresh_estimate(frame: dict[str, Any]) -> bool:
+    """A frame carrying a fresh model estimate of the section's joint."""
+    return bool(frame["at_section"] and any(
+        j["n"] == frame["section"] and not j["stale"] and j["age_ms"] < 200
+        for j in frame["joints"]))
+
+
 async def estimates(daemon: DaemonProcess, want: int, timeout_s: float = 20.0
                     ) -> list[dict[str, Any]]:
-    """Frames carrying a fresh model estimate, until ``want`` of them (bounded wait)."""
-    url = daemon.base_url.replace("http://", "ws://") + "/ws/shape"
-    got: list[dict[str, Any]] = []
-    deadline = time.monotonic() + timeout_s
-    async with connect(url, compression=None) as ws:
-        while len(got) < want and (left := deadline - time.monotonic()) > 0:
-            try:
-                frame = json.loads(await asyncio.wait_for(ws.recv(), left))
-            except TimeoutError:
-                break
-            fresh = [j for j in frame["joints"]
-                     if j["n"] == frame["section"] and not j["stale"] and j["age_ms"] < 200]
-            if frame["at_section"] and fresh:
-                got.append(frame)
-    return got
+    return await shape_frames(daemon.base_url, want, fresh_estimate, timeout_s)
 
 
 async def test_history_model_streams_and_resets_on_reconnect(tmp_path: Path) -> None:

@@ -4,18 +4,16 @@ before the history model had its calibration, its joints had none)."""
 
 from __future__ import annotations
 
-import asyncio
 import json
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from websockets.asyncio.client import connect
 
 from cdmsense.config import Settings
 from cdmsense.estimator.intervals import radii_of
 from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.shape_frames import shape_frames
 
 pytestmark = pytest.mark.slow
 
@@ -23,22 +21,15 @@ MODEL = Path(__file__).resolve().parents[2] / "models" / "history.onnx"
 SECTION_2 = round(Settings().section_depths_mm[1] / Settings().mm_per_count)
 
 
+def current_estimate(frame: dict[str, Any]) -> bool:
+    """A frame with a current estimate of the section's joint."""
+    return bool(frame["model_state"] == "answering" and frame["at_section"] and any(
+        j["n"] == frame["section"] and not j["stale"] for j in frame["joints"]))
+
+
 async def estimate_frames(daemon: DaemonProcess, want: int, timeout_s: float = 30.0
                           ) -> list[dict[str, Any]]:
-    """Frames with a current estimate of the section's joint (bounded wait)."""
-    url = daemon.base_url.replace("http://", "ws://") + "/ws/shape"
-    got: list[dict[str, Any]] = []
-    deadline = time.monotonic() + timeout_s
-    async with connect(url, compression=None) as ws:
-        while len(got) < want and (left := deadline - time.monotonic()) > 0:
-            try:
-                frame: dict[str, Any] = json.loads(await asyncio.wait_for(ws.recv(), left))
-            except TimeoutError:
-                break
-            if frame["model_state"] == "answering" and frame["at_section"] and any(
-                    j["n"] == frame["section"] and not j["stale"] for j in frame["joints"]):
-                got.append(frame)
-    return got
+    return await shape_frames(daemon.base_url, want, current_estimate, timeout_s)
 
 
 async def test_the_history_model_streams_its_calibrated_radius(tmp_path: Path) -> None:

@@ -122,7 +122,8 @@ def fuse_with_sd(trial: Trial, model: ReadingModel, *, max_steps: int = DEFAULT_
                       nis)
 
 
-def _scan_trials(path: Path) -> list[Trial]:
+def scan_trials(path: Path) -> list[Trial]:
+    """The scan trials of a campaign (refused without any)."""
     trials = [t for t in load_dataset(path).trials if t.pattern in (None, "scan")]
     if not trials:
         raise ValueError(f"{path}: no scan trials (record with --pattern scan)")
@@ -148,7 +149,7 @@ class ScoredRows:
         return np.asarray(self.deepest_mm >= WHOLE_BODY_DEPTH_MM)
 
 
-def _errors(trials: Sequence[Trial], model: ReadingModel, max_steps: int,
+def scored_rows(trials: Sequence[Trial], model: ReadingModel, max_steps: int,
             only_swept: bool = False) -> ScoredRows:
     """Per shown row (``only_swept``: and after its level's sweep): errors and covariates."""
     truth: list[FloatArray] = []
@@ -179,7 +180,8 @@ def _errors(trials: Sequence[Trial], model: ReadingModel, max_steps: int,
                       np.concatenate([p[4] for p in parts]), np.concatenate([p[5] for p in parts]))
 
 
-def _candidate_radii(candidate: dict[str, Any], rows: ScoredRows) -> FloatArray:
+def radii_of_rows(candidate: dict[str, Any], rows: ScoredRows) -> FloatArray:
+    """A candidate rule's r90 (mm) for every scored row, ``(rows, 5)``."""
     return candidate_radii(candidate["scale"], candidate.get("scale_whole_body"),
                            candidate.get("uneven_scale_rad"),
                            candidate.get("whole_body_depth_mm"), rows.sd_mm, rows.uneven_rad,
@@ -229,7 +231,7 @@ def choose(campaigns: Sequence[ScoredRows], grid: Sequence[float | None] = UNEVE
                 continue
             got = []
             for rows in campaigns:
-                inside = rows.errors.errors <= _candidate_radii(candidate, rows)
+                inside = rows.errors.errors <= radii_of_rows(candidate, rows)
                 ok = np.isfinite(rows.errors.errors)
                 read = rows.whole_body_read[:, None] & ok
                 got.append(float(inside[ok].mean()))
@@ -283,9 +285,9 @@ def calibrate_reading_model(model_path: Path, calibration: Sequence[Path], *,
         if ds.content_sha256 in fitted:
             raise ValueError(f"{path}: the reading model was fitted on it; calibrate on "
                              f"held-out scan trials")
-        found = _scan_trials(path)
+        found = scan_trials(path)
         trials.extend(found)
-        campaigns.append(_errors(found, model, max_steps))
+        campaigns.append(scored_rows(found, model, max_steps))
         sources.append({"path": path.name, "content_sha256": ds.content_sha256,
                         "trials": len(found), "twin": _twin_summary(ds.describe()["twin"])})
     chosen = choose(campaigns)
@@ -318,7 +320,8 @@ def calibrate_reading_model(model_path: Path, calibration: Sequence[Path], *,
     return block
 
 
-def _coverage(scored: ScoredRows, r90: FloatArray) -> dict[str, Any]:
+def row_radius_coverage(scored: ScoredRows, r90: FloatArray) -> dict[str, Any]:
+    """Coverage of the scored rows' joints by their own rows' radii, with the median radii."""
     errors = scored.errors
     # Row-wise radii: each error relative to its own row's radius, against a radius of 1.
     out = coverage(dataclasses.replace(errors, errors=errors.errors / r90), [1.0] * N_JOINTS)
@@ -346,11 +349,11 @@ def _set_entry(trials: Sequence[Trial], model: ReadingModel, before: dict[str, A
     out: dict[str, Any] = {}
     alone: dict[str, Any] = {}
     for key, only_swept in (("every_shown_row", False), ("after_a_sweep", True)):
-        scored = _errors(trials, model, max_steps, only_swept)
+        scored = scored_rows(trials, model, max_steps, only_swept)
         assert scored.r90_mm is not None  # the model is calibrated (check_sets)
-        out[key] = _coverage(scored, scored.r90_mm)
+        out[key] = row_radius_coverage(scored, scored.r90_mm)
         if before is not None:
-            alone[key] = _coverage(scored, _candidate_radii(before, scored))
+            alone[key] = row_radius_coverage(scored, radii_of_rows(before, scored))
     if before is not None:
         out["covariance_alone"] = alone
     return out
@@ -368,7 +371,7 @@ def check_sets(model_path: Path, sets: dict[str, Path], *,
     out: dict[str, Any] = {}
     everything: list[Trial] = []
     for name, path in sets.items():
-        trials = _scan_trials(path)
+        trials = scan_trials(path)
         everything.extend(trials)
         ds = load_dataset(path)
         out[name] = {"path": path.name, "trials": len(trials),
@@ -445,6 +448,14 @@ def _percent(part: dict[str, Any]) -> str:
                                               if ci else "")
 
 
+def named_campaign(item: str) -> tuple[str, Path]:
+    """The argparse type of ``--set NAME=CAMPAIGN``."""
+    name, sep, path = item.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"--set wants NAME=CAMPAIGN, not {item!r}")
+    return name, Path(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -454,7 +465,8 @@ def main(argv: list[str] | None = None) -> int:
                      help="a held-out scan campaign (repeatable)")
     chk = sub.add_parser("check", help="coverage on fresh scan campaigns")
     chk.add_argument("--model", type=Path, required=True)
-    chk.add_argument("--set", action="append", required=True, metavar="NAME=CAMPAIGN")
+    chk.add_argument("--set", action="append", required=True, metavar="NAME=CAMPAIGN",
+                     type=named_campaign, help="a fresh scan set (repeatable)")
     chk.add_argument("--out", type=Path, required=True, help="the report (JSON)")
     for p in (cal, chk):
         p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS,
@@ -473,12 +485,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{'scale_whole_body' in entry}: coverage per calibration campaign "
                       f"(every row, after the body is read) {entry['calibration_coverage']}")
             return 0
-        sets: dict[str, Path] = {}
-        for item in args.set:
-            name, sep, path = item.partition("=")
-            if not sep or not name or not path:
-                parser.error(f"--set wants NAME=CAMPAIGN, not {item!r}")
-            sets[name] = Path(path)
+        sets = dict(args.set)
         report = check_sets(args.model, sets, max_steps=args.max_steps)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")

@@ -37,12 +37,13 @@ from cdmsense.training.intervals import TARGET_COVERAGE
 from cdmsense.training.scan_intervals import (
     DEFAULT_MAX_STEPS,
     ScoredRows,
-    _candidate_radii,
-    _coverage,
-    _errors,
-    _scan_trials,
     choose,
     joint_scales,
+    named_campaign,
+    radii_of_rows,
+    row_radius_coverage,
+    scan_trials,
+    scored_rows,
 )
 
 FloatArray = npt.NDArray[np.float64]
@@ -71,7 +72,7 @@ def _chosen_rule(feature: str, grid: Sequence[float | None], splits: Sequence[bo
 
     def rule(campaigns: Sequence[ScoredRows]) -> Callable[[ScoredRows], FloatArray]:
         chosen = choose([as_uneven(c) for c in campaigns], grid=grid, splits=splits)
-        return lambda rows: _candidate_radii(chosen, as_uneven(rows))
+        return lambda rows: radii_of_rows(chosen, as_uneven(rows))
 
     return rule
 
@@ -92,15 +93,15 @@ def compare(model_path: Path, calibration: Sequence[Path], sets: dict[str, Path]
             max_steps: int = DEFAULT_MAX_STEPS) -> dict[str, Any]:
     """Every alternative, calibrated on ``calibration``, scored on each fresh set."""
     model = ReadingModel.load(model_path)
-    campaigns = [_errors(_scan_trials(p), model, max_steps) for p in calibration]
-    scored = {name: {part: _errors(_scan_trials(p), model, max_steps, only_swept)
+    campaigns = [scored_rows(scan_trials(p), model, max_steps) for p in calibration]
+    scored = {name: {part: scored_rows(scan_trials(p), model, max_steps, only_swept)
                      for part, only_swept in (("every_shown_row", False),
                                               ("after_a_sweep", True))}
               for name, p in sets.items()}
     out: dict[str, Any] = {}
     for label, rule in ALTERNATIVES.items():
         radii = rule(campaigns)
-        out[label] = {name: {part: _slim(_coverage(rows, radii(rows)))
+        out[label] = {name: {part: _slim(row_radius_coverage(rows, radii(rows)))
                              for part, rows in parts.items()}
                       for name, parts in scored.items()}
     return {"format": REPORT_FORMAT, "level": INTERVAL_LEVEL, "target": list(TARGET_COVERAGE),
@@ -143,15 +144,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, required=True, help="models/scan-fusion.json")
     parser.add_argument("--calibration", type=Path, action="append", required=True,
                         help="a calibration scan campaign (repeatable; make model's)")
-    parser.add_argument("--set", action="append", required=True, metavar="NAME=CAMPAIGN")
+    parser.add_argument("--set", action="append", required=True, metavar="NAME=CAMPAIGN",
+                        type=named_campaign, help="a fresh scan set (repeatable)")
     parser.add_argument("--out", type=Path, required=True, help="the report (JSON)")
     args = parser.parse_args(argv)
-    sets: dict[str, Path] = {}
-    for item in args.set:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            parser.error(f"--set wants NAME=CAMPAIGN, not {item!r}")
-        sets[name] = Path(path)
+    sets = dict(args.set)
     try:
         report = compare(args.model, args.calibration, sets)
     except (OSError, ValueError) as exc:
