@@ -18,6 +18,7 @@ from pydantic import SecretStr
 from cdmsense.api.app import create_app
 from cdmsense.compose import build_services
 from cdmsense.config import Settings
+from support.app_client import app_client
 
 TOKEN = "bad-input-test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}", "content-type": "application/json"}
@@ -28,12 +29,8 @@ LIMIT = 4096
 async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
     settings = Settings(data_dir=tmp_path, token=SecretStr(TOKEN), rig="/nonexistent/tty",
                         camera="none", max_body_bytes=LIMIT, web_dir=tmp_path / "web")
-    services = build_services(settings)
-    app = create_app(settings, services)
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
-                                 base_url="http://127.0.0.1") as c:
+    async with app_client(settings) as c:
         yield c
-    services.store.close()
 
 
 async def test_a_body_over_the_limit_is_413_announced_or_streamed(

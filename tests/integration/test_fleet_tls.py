@@ -10,6 +10,7 @@ import os
 import ssl
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -50,10 +51,16 @@ def make_user_nkey(folder: Path) -> tuple[str, Path]:
 
 
 async def heartbeat_of(url: str, ca: Path, seed: Path, rig: str) -> dict[str, object] | None:
+    context = ssl.create_default_context(cafile=str(ca))
+    return await heartbeat_over(url, rig, tls=context, nkeys_seed=str(seed))
+
+
+async def heartbeat_over(url: str, rig: str, **connect: Any) -> dict[str, object] | None:
+    """The rig's heartbeat from the "rigs" key-value bucket, over a connection made with
+    ``connect`` (None when the server refuses it or has none)."""
     import nats
 
-    context = ssl.create_default_context(cafile=str(ca))
-    nc = await nats.connect(url, tls=context, nkeys_seed=str(seed), allow_reconnect=False)
+    nc = await nats.connect(url, allow_reconnect=False, **connect)
     try:
         kv = await nc.jetstream().key_value("rigs")
         return json.loads((await kv.get(rig)).value)  # type: ignore[no-any-return]
@@ -104,18 +111,9 @@ def make_client_cert(folder: Path, ca: Path) -> tuple[Path, Path]:
 
 async def mtls_heartbeat_of(url: str, ca: Path, cert: Path, key: Path,
                             rig: str) -> dict[str, object] | None:
-    import nats
-
     context = ssl.create_default_context(cafile=str(ca))
     context.load_cert_chain(str(cert), str(key))
-    nc = await nats.connect(url, tls=context, allow_reconnect=False)
-    try:
-        kv = await nc.jetstream().key_value("rigs")
-        return json.loads((await kv.get(rig)).value)  # type: ignore[no-any-return]
-    except Exception:
-        return None
-    finally:
-        await nc.close()
+    return await heartbeat_over(url, rig, tls=context)
 
 
 def test_mutual_tls_a_client_certificate_gets_in_and_none_is_refused(tmp_path: Path) -> None:

@@ -16,9 +16,8 @@ import httpx
 import pytest
 from pydantic import SecretStr
 
-from cdmsense.api.app import create_app
-from cdmsense.compose import build_services
 from cdmsense.config import Settings
+from support.app_client import app_client
 
 TOKEN = "body-sweep-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}", "content-type": "application/json"}
@@ -30,12 +29,8 @@ ESTOP = ("POST", "/api/rig/stop")
 async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
     settings = Settings(data_dir=tmp_path, token=SecretStr(TOKEN), rig="/nonexistent/tty",
                         camera="none", web_dir=tmp_path / "web")  # the default limits
-    services = build_services(settings)
-    app = create_app(settings, services)
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
-                                 base_url="http://127.0.0.1") as c:
+    async with app_client(settings) as c:
         yield c
-    services.store.close()
 
 
 async def test_every_state_change_refuses_an_oversized_body(client: httpx.AsyncClient) -> None:
