@@ -10,7 +10,8 @@
 # Campaigns it reuses (rebuilt when missing, byte for byte, by the scripts that own them):
 #   build/models/fresh-campaign (make model, seed 3), build/fresh30 (seed 13),
 #   build/any-depth/uniform (seed 22), build/depth-blind (seed 77),
-#   build/eval/fresh (seed 62793) and build/eval/fresh-runner (seed 48213).
+#   build/eval/fresh (seed 62793) and build/eval/fresh-runner (seed 48213, through the runner),
+#   and make model's calibration campaign (seed 6) for the floor alternatives.
 #
 # Environment: PYTHON (.venv/bin/python), BLIND_SEED (78), WORK (build/partner-blind).
 set -euo pipefail
@@ -35,6 +36,10 @@ need build/depth-blind/cdmsense-dataset-seed77.zip --seed 77 --depths uniform --
 need build/fresh30/cdmsense-dataset-seed13.zip --seed 13 --repeats 6
 need build/models/fresh-campaign/cdmsense-dataset-seed3.zip --seed 3
 need build/eval/fresh/cdmsense-dataset-seed62793.zip --seed 62793
+RUNNER=build/eval/fresh-runner/cdmsense-dataset-seed48213.zip  # through the trial runner: no --direct
+[ -e "$RUNNER" ] || "$PYTHON" -m cdmsense.cli sim-dataset --out "$(dirname "$RUNNER")" --seed 48213
+CALIBRATION=build/models/depth-calibration/cdmsense-dataset-seed6.zip  # make model's, seed 6
+need "$CALIBRATION" --seed 6 --depths uniform --repeats 3 --samples-per-step 1
 
 "$PYTHON" -m cdmsense.training.partner_intervals check \
     --model models/full.onnx --model models/depth.onnx \
@@ -44,5 +49,7 @@ need build/eval/fresh/cdmsense-dataset-seed62793.zip --seed 62793
     --set "seed 13 (sections, 30 trials)=build/fresh30/cdmsense-dataset-seed13.zip" \
     --set "seed 3 (sections, make model's check)=build/models/fresh-campaign/cdmsense-dataset-seed3.zip" \
     --set "seed 62793 (sections, evaluate_fresh.sh)=build/eval/fresh/cdmsense-dataset-seed62793.zip" \
+    --set "seed 48213 (sections, the trial runner)=$RUNNER" \
+    --calibration "$CALIBRATION" \
     --out docs/data/intervals-partner.json
 "$PYTHON" scripts/docs_tables.py
