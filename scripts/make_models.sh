@@ -21,6 +21,8 @@
 #    trials, seeds $SEED+7 (a block beside the body: S-shapes) and $SEED+8 (a tip load)
 #    (cdmsense.training.scan_intervals).
 # The depth model's intervals are calibrated on a single-sample campaign of its own, seed $SEED+6.
+# 6. After both: the full and depth models' partner intervals, each scaled by the other's distance,
+#    on that campaign (cdmsense.training.partner_intervals).
 # Step 2 also calibrates each shipped model's 90 % joint intervals on its held-out trials (into
 # its sidecar) and checks their coverage on a fresh campaign, seed $SEED+3, that no model trains
 # or calibrates on (models/intervals.json, .md). Each campaign has its own seed: SEED..SEED+8.
@@ -118,5 +120,20 @@ wait "$build_pid" || { echo "make_models: step 2 (cdmsense.training.build) faile
 wait "$steps_pid" || { echo "make_models: steps 3-5 failed" >&2; failed=1; }
 cat "$WORK/steps-3-5.log"
 [ "$failed" = 0 ] || exit 1
+
+# 6. The full and depth models' partner intervals (issue 15, item 4): each one's radii scaled by
+#    how far the other's estimate is, calibrated on the single-sample uniform campaign (seed
+#    $SEED+6) neither trained on (cdmsense.training.partner_intervals, ~5 s); then the fresh
+#    check of step 2 again, now with the full model's radii as the daemon computes them.
+echo "== partner intervals: full <-> depth, on seed $((SEED + 6))"
+for pair in "full depth" "depth full"; do
+    read -r model partner <<< "$pair"
+    "$PYTHON" -m cdmsense.training.partner_intervals calibrate --model "models/$model.onnx" \
+        --partner "models/$partner.onnx" \
+        --calibration "$WORK/depth-calibration/cdmsense-dataset-seed$((SEED + 6)).zip"
+done
+"$PYTHON" -m cdmsense.training.intervals --no-calibrate --model models/paper.onnx \
+    --model models/fast.onnx --model models/full.onnx --check "$FRESH_DATA" \
+    --out models/intervals.json > /dev/null
 ls -l models
 echo "make model: $(( $(date +%s) - started )) s"

@@ -251,3 +251,16 @@ def test_the_running_daemon_lists_and_activates_the_adapted_model(one_trial: Pat
         assert r.status_code == 200, r.text
         assert wait_until(lambda: client.get("/api/models").json()["active"]
                           == "fast-adapted", 10.0)
+
+
+def test_an_adapted_full_model_keeps_its_fixed_radii_not_the_partner_rule(
+        one_trial: Path, tmp_path: Path) -> None:
+    # The shipped full model's radii follow its distance to the depth model, which still reads
+    # the old unit: the adapted model carries only the fixed radii (training.adapt).
+    assert "partner" in json.loads((MODELS / "full.json").read_text())["intervals"]
+    code, out = _adapt("--model", "full", "--data", str(one_trial), data_dir=tmp_path)
+    assert code == 0, out
+    intervals = OnnxModel(tmp_path / "models" / "full-adapted.onnx").sidecar.raw["intervals"]
+    assert "partner" not in intervals
+    assert intervals["radius_mm"] == json.loads(
+        (MODELS / "full.json").read_text())["intervals"]["radius_mm"]

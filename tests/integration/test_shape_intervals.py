@@ -1,5 +1,7 @@
 """The real daemon's frames carry each joint's 90 % radius when the model has a calibration
-(the shipped ones do, `make model`), and not when it has none; /api/shape carries it too."""
+(the shipped ones do, `make model`), and not when it has none; /api/shape carries it too. A
+model with a partner rule (the shipped depth and full models) gets radii that follow the
+reading; without its partner file, its fixed ones."""
 
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ import pytest
 from websockets.asyncio.client import connect
 
 from cdmsense.config import Settings
-from cdmsense.estimator.intervals import radii_of
+from cdmsense.estimator.intervals import partner_of, radii_of
+from cdmsense.estimator.model import OnnxModel
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
 pytestmark = pytest.mark.slow
@@ -50,11 +53,20 @@ async def test_the_depth_model_without_a_camera_gives_all_joints_with_their_radi
         at_section_2(daemon, client)
         frame = await answered_frame(daemon)
         assert client.get("/api/status").json()["model"]["active"] == "depth"
-        radii = radii_of(json.loads((MODELS / "depth.json").read_text()))
-        assert radii is not None
         assert [j["n"] for j in frame["joints"]] == [1, 2, 3, 4, 5]
-        assert [j["r90_mm"] for j in frame["joints"]] == [round(r, 3) for r in radii
-                                                          if r is not None]
+        # The shipped depth model's radii follow the reading: its partner (the full model)
+        # is beside it, so each is q·(floor + the distance between the two estimates) on the
+        # frame's own sample (estimator.intervals.PartnerRadii), not the fixed per-joint one.
+        rule = partner_of(json.loads((MODELS / "depth.json").read_text()))
+        assert rule is not None and rule.model == "full"
+        s = frame["sample"]
+        reading = (s["rl"], s["rr"], s["el_mm"], s["er_mm"])
+        expected = rule.radii(OnnxModel(MODELS / "depth.onnx").predict_one(*reading),
+                              OnnxModel(MODELS / "full.onnx").predict_one(*reading))
+        got = [j["r90_mm"] for j in frame["joints"]]
+        assert got == pytest.approx([r for r in expected if r is not None], abs=2e-3)
+        fixed = radii_of(json.loads((MODELS / "depth.json").read_text()))
+        assert fixed is not None and got != [round(r, 3) for r in fixed if r is not None]
         assert frame["camera"] == "none" and frame["truth"] is None
         latest = client.get("/api/shape").json()["latest"]
         assert all("r90_mm" in j for j in latest["joints"])

@@ -28,7 +28,7 @@ from typing import Any
 
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 
-from cdmsense.estimator.intervals import JointRadii, radii_of
+from cdmsense.estimator.intervals import JointRadii, PartnerRadii, partner_of, radii_of
 from cdmsense.estimator.latency import LatencyHistogram
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.estimator.sidecar import ModelError, load_sidecar
@@ -173,6 +173,9 @@ class _Active:
     all_joints: bool
     history: HistoryResets | None = None  # a stateful model's reset rules (estimator.state)
     radii: JointRadii | None = None
+    # Radii that follow the reading (estimator.intervals.PartnerRadii) and the model they ask.
+    partner_radii: PartnerRadii | None = None
+    partner: OnnxModel | None = None
 
 
 class Estimator:
@@ -285,11 +288,12 @@ class Estimator:
         if isinstance(model, HistoryOnnxModel):
             history = HistoryResets(model.reset)
             history.by_reason["activate"] = 1
+        rule, partner = self._partner_for(model)
         with self._lock:
             hist = self._histograms.setdefault(model.name, LatencyHistogram(self._window))
             previous = self.active_name
             self._active = _Active(model, hist, model.sidecar.all_joints, history,
-                                   radii_of(model.sidecar.raw, model.name))
+                                   radii_of(model.sidecar.raw, model.name), rule, partner)
             self._over_budget = False
             if model.name not in self._entries:
                 self._entries[model.name] = ModelEntry(model.name, path, True, None,
@@ -297,6 +301,33 @@ class Estimator:
         log.info("estimator: model %s active (was %s), %s, %d thread(s)", model.name, previous,
                  path, self.threads)
         return self._entries[model.name]
+
+    def _partner_for(self, model: OnnxModel | HistoryOnnxModel
+                     ) -> tuple[PartnerRadii | None, OnnxModel | None]:
+        """The model's partner rule and the partner's session, when its sidecar has one and the
+        registry holds that very file (by sha256) as a full-shape model; else (None, None):
+        its fixed radii are used, and the reason is logged."""
+        rule = partner_of(model.sidecar.raw, model.name)
+        if rule is None or not isinstance(model, OnnxModel) or not model.sidecar.all_joints:
+            return None, None
+        entry = self._entries.get(rule.model)
+        why = None
+        if entry is None or not entry.ok:
+            why = "is not in the registry"
+        elif (entry.sidecar or {}).get("onnx_sha256") != rule.onnx_sha256:
+            why = "is not the file its intervals were calibrated against (sha256)"
+        if why is None and entry is not None:
+            try:
+                partner = load_model(entry.path, threads=self.threads)
+            except ModelError as exc:
+                why = f"does not load ({exc})"
+            else:
+                if isinstance(partner, OnnxModel) and partner.sidecar.all_joints:
+                    return rule, partner
+                why = "is not a full-shape model"
+        log.warning("model %s: its interval partner %s %s; its fixed radii are used",
+                    model.name, rule.model, why)
+        return None, None
 
     # --- inference ----------------------------------------------------------------------------
 
@@ -324,12 +355,16 @@ class Estimator:
         out = (model.predict_one(rl, rr, el_mm, er_mm, depth_mm)
                if depth_mm is not None and isinstance(model, OnnxModel)
                else model.predict_one(rl, rr, el_mm, er_mm))
+        radii = active.radii or _NO_RADII
+        if active.partner is not None and active.partner_radii is not None:
+            # Radii that follow the reading; the partner's call is part of this estimate's cost.
+            other = active.partner.predict_one(rl, rr, el_mm, er_mm, depth_mm)
+            radii = active.partner_radii.radii(out, other)
         latency_us = (time.perf_counter_ns() - t0) / 1000.0
         active.latency.record(latency_us)
         self.calls += 1
         if self.calls % BUDGET_CHECK_EVERY == 0:
             self._check_budget(active)
-        radii = active.radii or _NO_RADII
         if active.all_joints:
             joints = tuple(JointEstimate(k + 1, float(out[2 * k]), float(out[2 * k + 1]),
                                          radii[k]) for k in range(5))

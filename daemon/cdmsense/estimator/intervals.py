@@ -11,12 +11,16 @@ held-out trials (split-conformal, calibrated by trial)::
 sidecar without the block, or with a malformed one, has no intervals: the model still runs and
 its estimates carry no ``r90_mm`` (an old model stays usable; a broken block is logged, not
 fatal, because the interval is an addition to the estimate, not the estimate).
+
+A full-shape model may also carry a ``"partner"`` rule (:class:`PartnerRadii`): its radii then
+follow each reading, scaled by how far another shipped model's estimate of the same joint is.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -55,3 +59,60 @@ def radii_of(sidecar: dict[str, Any], name: str = "model") -> JointRadii | None:
     if all(r is None for r in radii):
         return None
     return tuple(radii)
+
+
+PARTNER_KIND = "partner-disagreement"
+
+
+@dataclass(frozen=True, slots=True)
+class PartnerRadii:
+    """Radii that follow the trial: ``r_k = quantile · (floor_k + d_k)``, where ``d_k`` is how
+    far (mm) joint k's estimate is from a *partner* model's estimate of the same joint on the
+    same reading (two full-shape networks trained apart; where they disagree the reading is
+    unlike their training, and the error is larger: ``training.partner_intervals``).
+
+    The sidecar carries it beside the fixed radii, which stay the fallback when the partner
+    is missing or is not the file that was calibrated against (its ``onnx_sha256``)::
+
+        "intervals": {..., "radius_mm": [...],
+                      "partner": {"kind": "partner-disagreement", "model": "depth",
+                                  "onnx_sha256": "...", "quantile": q,
+                                  "floor_mm": [f1, ..., f5]}}
+    """
+
+    model: str
+    onnx_sha256: str
+    quantile: float
+    floor_mm: tuple[float, ...]
+
+    def radii(self, estimate: Any, partner: Any) -> JointRadii:
+        """Per joint, the radius (mm) for ``estimate`` given ``partner``'s output, both the
+        flat ``x1, y1, ..., x5, y5`` rows of full-shape models."""
+        q = self.quantile
+        out: list[float | None] = []
+        for k in range(N_JOINTS):
+            dx = float(estimate[2 * k]) - float(partner[2 * k])
+            dy = float(estimate[2 * k + 1]) - float(partner[2 * k + 1])
+            out.append(q * (self.floor_mm[k] + math.hypot(dx, dy)))
+        return tuple(out)
+
+
+def partner_of(sidecar: dict[str, Any], name: str = "model") -> PartnerRadii | None:
+    """The sidecar's partner rule, or None (none, or malformed: logged, fixed radii used)."""
+    block = (sidecar.get("intervals") or {}).get("partner")
+    if block is None:
+        return None
+    try:
+        if block.get("kind") != PARTNER_KIND:
+            raise ValueError(f"kind {block.get('kind')!r}")
+        floor = tuple(float(f) for f in block["floor_mm"])
+        q = float(block["quantile"])
+        if len(floor) != N_JOINTS or not all(math.isfinite(f) and f >= 0 for f in floor):
+            raise ValueError(f"floor_mm {block['floor_mm']!r}")
+        if not math.isfinite(q) or q <= 0:
+            raise ValueError(f"quantile {q!r}")
+        return PartnerRadii(str(block["model"]), str(block["onnx_sha256"]), q, floor)
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        log.warning("model %s: its sidecar's partner intervals are not usable (%s); its fixed "
+                    "radii are used", name, exc)
+        return None

@@ -129,6 +129,10 @@ def adapted_sidecar(source: OnnxModel, name: str, fit: MapFit, data: Dataset,
     # baselines (fitted on the source's training trials) stay, for the same comparison.
     for key in ("onnx", "onnx_sha256", "onnx_bytes", "ablation_networks"):
         raw.pop(key, None)
+    # A partner rule's distance is to a model of the old unit: the adapted one keeps only its
+    # fixed radii (estimator.intervals.PartnerRadii).
+    if isinstance(raw.get("intervals"), dict):
+        raw["intervals"].pop("partner", None)
     raw["name"] = name
     raw["metrics"] = {}
     raw["created_at"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")

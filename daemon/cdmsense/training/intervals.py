@@ -109,17 +109,25 @@ def calibrate(errors: ErrorTable, scales: Sequence[float | None],
     }
 
 
-def coverage(errors: ErrorTable, radii: Sequence[float | None], *,
+def coverage(errors: ErrorTable, radii: Sequence[float | None] | FloatArray, *,
              replicates: int = 2000, seed: int = BOOTSTRAP_SEED) -> dict[str, Any]:
     """The fraction of scored joints inside their radius, per joint and pooled, each with its
-    95 % interval over trials (bootstrap by trial within sections), and the radii used."""
+    95 % interval over trials (bootstrap by trial within sections), and the radii used.
+
+    ``radii``: one per joint (None: not scored), or an ``(rows, 5)`` array of each row's own
+    (radii that follow the reading, :mod:`~cdmsense.training.partner_intervals`); the report's
+    ``radius_mm`` is then each joint's median."""
+    if isinstance(radii, np.ndarray):
+        table = np.asarray(radii, dtype=np.float64)
+        shown: list[float | None] = [round(float(np.nanmedian(table[:, k])), 4)
+                                     for k in range(N_JOINTS)]
+    else:
+        table = np.array([[np.nan if r is None else float(r) for r in radii]])
+        shown = list(radii)
+    table = np.broadcast_to(table, errors.errors.shape)
+    ok = np.isfinite(errors.errors) & np.isfinite(table)
     inside = np.full(errors.errors.shape, np.nan)
-    for k, r in enumerate(radii):
-        if r is None:
-            continue
-        col = errors.errors[:, k]
-        ok = np.isfinite(col)
-        inside[ok, k] = (col[ok] <= r).astype(np.float64)
+    inside[ok] = (errors.errors[ok] <= table[ok]).astype(np.float64)
     rng = np.random.default_rng(seed)
     strata = np.asarray(errors.trial_sections, dtype=np.int64)
 
@@ -131,7 +139,7 @@ def coverage(errors: ErrorTable, radii: Sequence[float | None], *,
     joints = [part(inside[:, k], errors.trial) for k in range(N_JOINTS)]
     total = part(inside.reshape(-1), np.repeat(errors.trial, N_JOINTS))
     lo, hi = TARGET_COVERAGE
-    return {"level": INTERVAL_LEVEL, "radius_mm": list(radii), "joints": joints, "total": total,
+    return {"level": INTERVAL_LEVEL, "radius_mm": shown, "joints": joints, "total": total,
             "target": list(TARGET_COVERAGE),
             "meets_target": total["coverage"] is not None and lo <= total["coverage"] <= hi}
 
@@ -199,7 +207,9 @@ def write_intervals(onnx_path: Path, block: dict[str, Any]) -> None:
 def calibrated_digests(model: OnnxModel) -> set[str]:
     """Digests of the trials the model's intervals were calibrated on (never scored)."""
     block = model.sidecar.raw.get("intervals") or {}
-    return set((block.get("calibration") or {}).get("digests") or [])
+    partner = block.get("partner") or {}
+    return (set((block.get("calibration") or {}).get("digests") or [])
+            | set((partner.get("calibration") or {}).get("digests") or []))
 
 
 def model_coverage(model: OnnxModel, trials: Sequence[Trial]) -> dict[str, Any] | None:
@@ -212,7 +222,11 @@ def model_coverage(model: OnnxModel, trials: Sequence[Trial]) -> dict[str, Any] 
     scored = [t for t in trials if t.digest not in used]
     if not scored:
         return {"note": "every trial here calibrated the intervals: no coverage to report"}
-    out = coverage(model_errors(model, scored), radii)
+    from cdmsense.training.partner_intervals import partner_radii
+
+    rows = partner_radii(model, scored)  # radii that follow the reading, if it has a partner
+    out = coverage(model_errors(model, scored), radii if rows is None else rows)
+    out["radii"] = "fixed per joint" if rows is None else "per row, from the partner model"
     out["note"] = (f"{len(scored)} trial(s) not used to calibrate"
                    + (f" ({len(trials) - len(scored)} calibration trial(s) left out)"
                       if len(scored) < len(trials) else ""))
