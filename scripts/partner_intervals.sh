@@ -13,12 +13,14 @@
 #   build/eval/fresh (seed 62793) and build/eval/fresh-runner (seed 48213, through the runner),
 #   and make model's calibration campaign (seed 6) for the floor alternatives.
 #
-# Environment: PYTHON (.venv/bin/python), BLIND_SEED (78), WORK (build/partner-blind).
+# Environment: PYTHON (.venv/bin/python), BLIND_SEED (78), BLIND2_SEED (79),
+# WORK (build/partner-blind).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-.venv/bin/python}
 BLIND_SEED=${BLIND_SEED:-78}
+BLIND2_SEED=${BLIND2_SEED:-79}
 WORK=${WORK:-build/partner-blind}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 CLI=("$PYTHON" -m cdmsense.cli sim-dataset --direct)
@@ -29,6 +31,8 @@ need() {  # need PATH ARGS...: generate the campaign PATH names unless it is the
 }
 BLIND="$WORK/cdmsense-dataset-seed$BLIND_SEED.zip"
 need "$BLIND" --seed "$BLIND_SEED" --depths uniform --repeats 6 --samples-per-step 1
+BLIND2="$WORK/cdmsense-dataset-seed$BLIND2_SEED.zip"
+need "$BLIND2" --seed "$BLIND2_SEED" --depths uniform --repeats 6 --samples-per-step 1
 need build/any-depth/uniform/cdmsense-dataset-seed22.zip --seed 22 --depths uniform --repeats 6 \
     --samples-per-step 1
 need build/depth-blind/cdmsense-dataset-seed77.zip --seed 77 --depths uniform --repeats 6 \
@@ -43,6 +47,7 @@ need "$CALIBRATION" --seed 6 --depths uniform --repeats 3 --samples-per-step 1
 
 "$PYTHON" -m cdmsense.training.partner_intervals check \
     --model models/full.onnx --model models/depth.onnx \
+    --set "blind seed $BLIND2_SEED (uniform depths, single samples)=$BLIND2" \
     --set "blind seed $BLIND_SEED (uniform depths, single samples)=$BLIND" \
     --set "seed 22 (uniform depths, single samples)=build/any-depth/uniform/cdmsense-dataset-seed22.zip" \
     --set "seed 77 (uniform depths, single samples)=build/depth-blind/cdmsense-dataset-seed77.zip" \
