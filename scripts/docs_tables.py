@@ -305,7 +305,38 @@ def table_intervals_target() -> str:
             lines.append(f"| 90 % intervals cover held-out joints | {row['model']} | "
                          f"{t['n_trials']} ({label}) | {100 * lo:.0f} … {100 * hi:.0f} % | "
                          f"{got} | {_verdict(lo <= t['coverage'] <= hi)} |")
+    # The partner intervals' blind campaigns (scripts/partner_intervals.sh), with the radii
+    # the daemon streams for the full and depth models.
+    report = _load(PARTNER_INTERVALS)
+    lo, hi = report["target"]
+    for row in report["models"]:
+        for s in row["sets"]:
+            if not s["set"].startswith("blind"):
+                continue
+            t = s["partner"]["total"]
+            ci = t["ci95"]
+            lines.append(f"| 90 % intervals cover held-out joints | {row['model']} | "
+                         f"{t['n_trials']} ({s['set'].split(' (')[0]}, uniform depths) | "
+                         f"{100 * lo:.0f} … {100 * hi:.0f} % | {100 * t['coverage']:.1f} % "
+                         f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}] | "
+                         f"{_verdict(lo <= t['coverage'] <= hi)} |")
     return "\n".join(lines)
+
+
+PARTNER_INTERVALS = "docs/data/intervals-partner.json"
+
+
+def table_intervals_partner(kind: str) -> Callable[[], str]:
+    """Issue 15: the full and depth models' partner intervals on every fresh campaign
+    (``kind`` "coverage"), and the floor/quantile alternatives ("floors")."""
+    def render() -> str:
+        from cdmsense.training import partner_intervals
+
+        report = _load(PARTNER_INTERVALS)
+        return (partner_intervals.markdown(report) if kind == "coverage"
+                else partner_intervals.floors_markdown(report))
+
+    return render
 
 
 def table_history_intervals_classes() -> str:
@@ -499,6 +530,8 @@ RENDERERS: dict[str, Callable[[], str]] = {
     "intervals-history-classes": table_history_intervals_classes,
     "intervals-history-single": table_intervals("docs/data/intervals-history-single.json"),
     "intervals-target": table_intervals_target,
+    "intervals-partner": table_intervals_partner("coverage"),
+    "intervals-partner-floors": table_intervals_partner("floors"),
     "scan-fusion": table_scan_fusion,
     "scan-intervals": table_scan_intervals,
     "scan-intervals-target": table_scan_intervals_target,

@@ -26,10 +26,10 @@ fi
 intervals_fresh30() {
     local out=build/fresh30
     "$PYTHON" -m cdmsense.cli sim-dataset --direct --out "$out" --seed "$FRESH30_SEED" --repeats 6
-    "$PYTHON" -m cdmsense.training.intervals \
-        --model models/paper.onnx --data build/models/paper-campaign/cdmsense-dataset-seed0.zip \
-        --model models/fast.onnx --data build/models/campaign/cdmsense-dataset-seed1.zip \
-        --model models/full.onnx --data build/models/campaign/cdmsense-dataset-seed1.zip \
+    # The shipped calibrations as they are (make model's; recalibrating here would drop the
+    # full model's partner rule, which make model adds after its fixed radii).
+    "$PYTHON" -m cdmsense.training.intervals --no-calibrate \
+        --model models/paper.onnx --model models/fast.onnx --model models/full.onnx \
         --check "$out/cdmsense-dataset-seed$FRESH30_SEED.zip" --out docs/data/intervals-fresh30.json
 }
 
@@ -55,5 +55,8 @@ status=0
 wait "$a" || { echo "regenerate: chain A failed (build/logs/chain-a.log)" >&2; status=1; }
 wait "$b" || { echo "regenerate: chain B failed (build/logs/chain-b.log)" >&2; status=1; }
 [ "$status" = 0 ] || exit "$status"
+# After both chains: it scores the campaigns they made (the fresh sets of both).
+bash scripts/partner_intervals.sh > build/logs/partner-intervals.log 2>&1 \
+    || { echo "regenerate: partner intervals failed (build/logs/partner-intervals.log)" >&2; exit 1; }
 "$PYTHON" scripts/docs_tables.py
 echo "regenerate: $(( $(date +%s) - started )) s"

@@ -66,7 +66,7 @@ PARTNER_KIND = "partner-disagreement"
 
 @dataclass(frozen=True, slots=True)
 class PartnerRadii:
-    """Radii that follow the trial: ``r_k = quantile · (floor_k + d_k)``, where ``d_k`` is how
+    """Radii that follow the trial: ``r_k = quantile_k · (floor_k + d_k)``, where ``d_k`` is how
     far (mm) joint k's estimate is from a *partner* model's estimate of the same joint on the
     same reading (two full-shape networks trained apart; where they disagree the reading is
     unlike their training, and the error is larger: ``training.partner_intervals``).
@@ -76,13 +76,13 @@ class PartnerRadii:
 
         "intervals": {..., "radius_mm": [...],
                       "partner": {"kind": "partner-disagreement", "model": "depth",
-                                  "onnx_sha256": "...", "quantile": q,
+                                  "onnx_sha256": "...", "quantile": [q1, ..., q5],
                                   "floor_mm": [f1, ..., f5]}}
     """
 
     model: str
     onnx_sha256: str
-    quantile: float
+    quantile: tuple[float, ...]  # per joint
     floor_mm: tuple[float, ...]
 
     def radii(self, estimate: Any, partner: Any) -> JointRadii:
@@ -93,7 +93,7 @@ class PartnerRadii:
         for k in range(N_JOINTS):
             dx = float(estimate[2 * k]) - float(partner[2 * k])
             dy = float(estimate[2 * k + 1]) - float(partner[2 * k + 1])
-            out.append(q * (self.floor_mm[k] + math.hypot(dx, dy)))
+            out.append(q[k] * (self.floor_mm[k] + math.hypot(dx, dy)))
         return tuple(out)
 
 
@@ -106,11 +106,11 @@ def partner_of(sidecar: dict[str, Any], name: str = "model") -> PartnerRadii | N
         if block.get("kind") != PARTNER_KIND:
             raise ValueError(f"kind {block.get('kind')!r}")
         floor = tuple(float(f) for f in block["floor_mm"])
-        q = float(block["quantile"])
+        q = tuple(float(v) for v in block["quantile"])
         if len(floor) != N_JOINTS or not all(math.isfinite(f) and f >= 0 for f in floor):
             raise ValueError(f"floor_mm {block['floor_mm']!r}")
-        if not math.isfinite(q) or q <= 0:
-            raise ValueError(f"quantile {q!r}")
+        if len(q) != N_JOINTS or not all(math.isfinite(v) and v > 0 for v in q):
+            raise ValueError(f"quantile {block['quantile']!r}")
         return PartnerRadii(str(block["model"]), str(block["onnx_sha256"]), q, floor)
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         log.warning("model %s: its sidecar's partner intervals are not usable (%s); its fixed "

@@ -13,14 +13,16 @@ is exchangeable is the trial, not the row; the calibration therefore takes *whol
 held-out joints inside their circle with a 95 % interval over *trials* (bootstrap by trial,
 :func:`cdmsense.training.stats.summarise`).
 
-**Why this and not an ensemble or a scale head.** It needs no change to any network: the same
-function calibrates every shipped model (paper, fast, full) and any later one whose errors come
-as an :class:`~cdmsense.training.stats.ErrorTable` (the depth and history models too), after
-training, in seconds; the daemon's per-estimate cost is one table lookup (an ensemble of five
-would multiply the 20–60 µs inference by five; a quantile head needs retraining and is itself
-uncalibrated until checked on held-out trials). Its guarantee is marginal per joint (over bends
-and phases), which is what the target asks; a joint whose error grows with the bend gets one
-radius that is loose when straight and tight when fully bent — stated in docs/training.md.
+**Why this and not an ensemble or a scale head.** (The full and depth models add a two-member
+ensemble on top: :mod:`~cdmsense.training.partner_intervals`.) It needs no change to any
+network: the same function calibrates every shipped model (paper, fast, full) and any later one
+whose errors come as an :class:`~cdmsense.training.stats.ErrorTable` (the depth and history
+models too), after training, in seconds; the daemon's per-estimate cost is one table lookup (an
+ensemble of five would multiply the 20–60 µs inference by five; a quantile head needs retraining
+and is itself uncalibrated until checked on held-out trials). Its guarantee is marginal per
+joint (over bends and phases), which is what the target asks; a joint whose error grows with the
+bend gets one radius that is loose when straight and tight when fully bent — stated in
+docs/training.md.
 
 ``python -m cdmsense.training.intervals --model models/fast.onnx --data CAMPAIGN [--check FRESH]``
 (re)calibrates models in place from their training campaign and, with ``--check``, writes the
@@ -43,7 +45,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cdmsense.estimator.intervals import INTERVAL_LEVEL, INTERVALS_FORMAT, N_JOINTS, radii_of
+from cdmsense.estimator.intervals import (
+    INTERVAL_LEVEL,
+    INTERVALS_FORMAT,
+    N_JOINTS,
+    partner_of,
+    radii_of,
+)
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.training.dataset import Dataset, Split, Trial, load_dataset
 from cdmsense.training.stats import BOOTSTRAP_SEED, ErrorTable, summarise
@@ -193,6 +201,11 @@ def write_intervals(onnx_path: Path, block: dict[str, Any]) -> None:
     digests in ``block["calibration"]["digests"]`` so ``evaluate`` never scores them."""
     path = onnx_path.with_suffix(".json")
     raw = json.loads(path.read_text())
+    old = raw.get("intervals")
+    if isinstance(old, dict) and "partner" in old and "partner" not in block:
+        # Recalibrating the fixed radii keeps a partner rule (its floor is the same training
+        # scale; training.partner_intervals): a new model comes with a new sidecar anyway.
+        block = {**block, "partner": old["partner"]}
     raw["intervals"] = block
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
@@ -227,6 +240,11 @@ def model_coverage(model: OnnxModel, trials: Sequence[Trial]) -> dict[str, Any] 
     rows = partner_radii(model, scored)  # radii that follow the reading, if it has a partner
     out = coverage(model_errors(model, scored), radii if rows is None else rows)
     out["radii"] = "fixed per joint" if rows is None else "per row, from the partner model"
+    if rows is not None:
+        rule = partner_of(model.sidecar.raw, model.name)
+        out["partner"] = None if rule is None else {"model": rule.model,
+                                                    "quantile": list(rule.quantile),
+                                                    "floor_mm": list(rule.floor_mm)}
     out["note"] = (f"{len(scored)} trial(s) not used to calibrate"
                    + (f" ({len(trials) - len(scored)} calibration trial(s) left out)"
                       if len(scored) < len(trials) else ""))

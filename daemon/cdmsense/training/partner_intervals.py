@@ -8,7 +8,7 @@ of another (the trial runner's, seed 48213) with the same radii; no fixed radius
 on both. A trial that is hard for one network is one whose readings are unlike their training
 (a placement, friction or slack the campaign rarely drew), and two networks trained apart
 (the full model on the section campaign, the depth model on the uniform one with the depth
-as an input) then disagree: their per-trial mean disagreement correlates 0.84–0.94 with the
+as an input) then disagree: their per-trial mean disagreement correlates 0.80–0.94 with the
 full model's per-trial mean error on every fresh campaign. That is the signal of a deep
 ensemble, with two members the daemon already ships.
 
@@ -17,9 +17,10 @@ between the model's estimate and its partner's on the same reading, and the scor
 ``error_k / (floor_k + d_k)`` with ``floor_k = FLOOR_SHARE · scale_k`` (a tenth of the joint's
 mean training error, so a radius never collapses where the two happen to agree). On every
 trial of a calibration campaign neither network trained or validated on (make model's
-single-sample uniform-depth campaign, seed 6, as the stream reads), ``q`` is the
-⌈(n + 1)·0.9⌉-th smallest pooled score and the radius of a new row is
-``r_k = q · (floor_k + d_k)`` (:class:`cdmsense.estimator.intervals.PartnerRadii`). The
+single-sample uniform-depth campaign, seed 6, as the stream reads), ``q_k`` is the
+⌈(n + 1)·0.9⌉-th smallest of joint k's scores (every calibration trial scores every joint of a
+full-shape model, so no pooling over joints is needed) and the radius of a new row is
+``r_k = q_k · (floor_k + d_k)`` (:class:`cdmsense.estimator.intervals.PartnerRadii`). The
 daemon computes it per estimate (one more ONNX call, timed with the estimate); without the
 partner file it falls back to the fixed radii.
 
@@ -107,13 +108,19 @@ def _unseen(model: OnnxModel, data: Dataset) -> None:
 
 
 def partner_quantile(errors: FloatArray, distances: FloatArray, floor: FloatArray,
-                     level: float = INTERVAL_LEVEL) -> float:
-    """The split-conformal quantile of the pooled scores ``error / (floor + distance)``."""
+                     level: float = INTERVAL_LEVEL, *, pooled: bool = False) -> FloatArray:
+    """Per joint, the split-conformal quantile of the scores ``error / (floor + distance)``
+    (``pooled``: one quantile of every joint's scores, repeated; the first rule tried)."""
     scores = errors / (floor[None, :] + distances)
-    q = conformal_radius(scores.reshape(-1), level)
-    if q is None:
-        raise ValueError("no finite calibration scores")
-    return q
+    columns = [scores.reshape(-1)] * N_JOINTS if pooled else [scores[:, k]
+                                                              for k in range(N_JOINTS)]
+    out = []
+    for col in columns:
+        q = conformal_radius(col, level)
+        if q is None:
+            raise ValueError("no finite calibration scores")
+        out.append(q)
+    return np.asarray(out, dtype=np.float64)
 
 
 def calibrate_partner(onnx_path: Path, partner_path: Path, calibration: Dataset,
@@ -132,11 +139,11 @@ def calibrate_partner(onnx_path: Path, partner_path: Path, calibration: Dataset,
     rule = {
         "kind": PARTNER_KIND, "model": partner.name,
         "onnx_sha256": partner.sidecar.raw.get("onnx_sha256"),
-        "quantile": round(q, 5), "floor_mm": [round(float(f), 5) for f in floor],
-        "floor_share": floor_share,
-        "method": "locally adaptive split-conformal: score = joint error / (floor + the "
-                  "distance to the partner's estimate of that joint); r90 = the "
-                  "⌈(n+1)·level⌉-th smallest of the n pooled scores × (floor + distance)",
+        "quantile": [round(float(v), 5) for v in q],
+        "floor_mm": [round(float(f), 5) for f in floor], "floor_share": floor_share,
+        "method": "locally adaptive split-conformal per joint: score = joint error / (floor "
+                  "+ the distance to the partner's estimate of that joint); r90_k = the "
+                  "⌈(n+1)·level⌉-th smallest of joint k's n scores × (floor_k + distance)",
         "calibration": {"trials": [t.name for t in trials],
                         "digests": [t.digest for t in trials],
                         "campaign": {"path": Path(calibration.path).name, "trials": len(trials),
@@ -152,7 +159,7 @@ def calibrate_partner(onnx_path: Path, partner_path: Path, calibration: Dataset,
 
 def radius_table(rule: PartnerRadii, distances: FloatArray) -> FloatArray:
     """Each row's radii (mm) under ``rule``, ``(rows, 5)`` (the daemon's formula, vectorised)."""
-    return rule.quantile * (np.asarray(rule.floor_mm)[None, :] + distances)
+    return np.asarray(rule.quantile)[None, :] * (np.asarray(rule.floor_mm)[None, :] + distances)
 
 
 def partner_radii(model: OnnxModel, trials: Sequence[Trial]) -> FloatArray | None:
@@ -186,33 +193,41 @@ def partner_coverage(model: OnnxModel, partner: OnnxModel,
     if not scored:
         raise ValueError("every trial here calibrated the intervals: nothing to score")
     errors = model_errors(model, scored)
-    table = radius_table(rule, partner_distances(model, partner, scored))
+    distances = partner_distances(model, partner, scored)
+    table = radius_table(rule, distances)
+    # How well the distance tells a hard trial: per trial, mean error against mean distance.
+    per_trial = np.array([[np.nanmean(errors.errors[errors.trial == i]),
+                           np.nanmean(distances[errors.trial == i])]
+                          for i in np.unique(errors.trial)])
+    r = float(np.corrcoef(per_trial.T)[0, 1]) if len(per_trial) > 2 else None
     return {"partner": coverage(errors, table), "fixed": coverage(errors, fixed),
-            "trials": len(scored)}
+            "trials": len(scored), "trial_error_distance_r": r}
 
 
 def floor_alternatives(model: OnnxModel, partner: OnnxModel, calibration: Dataset,
                        sets: Sequence[tuple[str, Dataset]],
                        floors: Sequence[float] = FLOOR_ALTERNATIVES) -> list[dict[str, Any]]:
-    """Each floor share calibrated on ``calibration`` and its pooled coverage on every set
-    (the choice of :data:`FLOOR_SHARE` among its neighbours; no interval, one figure each)."""
+    """Each floor share calibrated on ``calibration`` (per joint, and the shipped floor with
+    one pooled quantile too) and its pooled coverage and lowest joint's on every set: the
+    choice among its neighbours, one figure each."""
     scale = _scales(model)
     cal = list(calibration.trials)
     e_cal = model_errors(model, cal).errors
     d_cal = partner_distances(model, partner, cal)
-    scored = [(name, list(d.trials)) for name, d in sets]
-    per_set = [(name, model_errors(model, t).errors, partner_distances(model, partner, t))
-               for name, t in scored]
+    per_set = [(name, model_errors(model, list(d.trials)).errors,
+                partner_distances(model, partner, list(d.trials))) for name, d in sets]
+    rules = [(share, False) for share in floors] + [(FLOOR_SHARE, True)]
     out = []
-    for share in floors:
+    for share, pooled in rules:
         floor = share * scale
-        q = partner_quantile(e_cal, d_cal, floor)
-        cov = {}
+        q = partner_quantile(e_cal, d_cal, floor, pooled=pooled)
+        cov: dict[str, dict[str, float]] = {}
         for name, e, d in per_set:
-            r = q * (floor[None, :] + d)
-            ok = np.isfinite(e)
-            cov[name] = float(np.mean(e[ok] <= r[ok]))
-        out.append({"floor_share": share, "quantile": round(q, 5), "coverage": cov})
+            inside = np.where(np.isfinite(e), e <= q[None, :] * (floor[None, :] + d), np.nan)
+            cov[name] = {"all": float(np.nanmean(inside)),
+                         "lowest_joint": float(np.nanmin(np.nanmean(inside, axis=0)))}
+        out.append({"floor_share": share, "quantile": "pooled" if pooled else "per joint",
+                    "quantiles": [round(float(v), 4) for v in q], "coverage": cov})
     return out
 
 
@@ -256,29 +271,35 @@ def _pct(part: dict[str, Any]) -> str:
 def markdown(report: dict[str, Any]) -> str:
     """Coverage per model and set, partner radii beside fixed ones (docs/training.md)."""
     lo, hi = report["target"]
-    lines = ["| model (partner) | fresh set | trials | fixed radii: coverage | partner radii: "
-             "coverage | partner r90 per joint 1…5, median (mm) | 85–95 %: fixed / partner |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| model (partner) | fresh set | trials | trials' error ~ distance (r) | fixed radii: "
+             "coverage | partner radii: coverage | partner r90 per joint 1…5, median (mm) | "
+             "85–95 %: fixed / partner |",
+             "|---|---|---|---|---|---|---|---|"]
     for row in report["models"]:
         for s in row["sets"]:
             fixed, part = s["fixed"]["total"], s["partner"]["total"]
             radii = " / ".join(f"{r:.2f}" for r in s["partner"]["radius_mm"])
             verdict = " / ".join("yes" if lo <= p["coverage"] <= hi else "**no**"
                                  for p in (fixed, part))
+            r = s.get("trial_error_distance_r")
             lines.append(f"| {row['model']} ({row['partner']}) | {s['set']} | {s['trials']} | "
-                         f"{_pct(fixed)} | {_pct(part)} | {radii} | {verdict} |")
+                         f"{'–' if r is None else f'{r:.2f}'} | {_pct(fixed)} | {_pct(part)} | "
+                         f"{radii} | {verdict} |")
     return "\n".join(lines)
 
 
 def floors_markdown(report: dict[str, Any]) -> str:
-    """Pooled coverage of each floor share (calibrated on the same campaign) on every set."""
+    """Coverage of each rule (calibrated on the same campaign) on every set: all joints, and
+    in brackets the lowest joint's."""
     names = [s["set"] for s in report["sets"]]
     lines = ["| model | floor share | quantile | " + " | ".join(names) + " |",
              "|---|---|---|" + "---|" * len(names)]
     for row in report["models"]:
         for alt in row.get("floors") or []:
-            cells = " | ".join(f"{100 * alt['coverage'][n]:.1f} %" for n in names)
-            lines.append(f"| {row['model']} | {alt['floor_share']:g} | {alt['quantile']:.3f} | "
+            cells = " | ".join(f"{100 * alt['coverage'][n]['all']:.1f} % "
+                               f"({100 * alt['coverage'][n]['lowest_joint']:.0f})"
+                               for n in names)
+            lines.append(f"| {row['model']} | {alt['floor_share']:g} | {alt['quantile']} | "
                          f"{cells} |")
     return "\n".join(lines)
 

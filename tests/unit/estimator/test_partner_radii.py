@@ -18,7 +18,7 @@ from support.onnx_models import ModelFactory
 
 FIXED = [0.2, 0.4, 0.8, 1.6, 3.2]
 FLOOR = [0.01, 0.02, 0.03, 0.04, 0.05]
-Q = 2.5
+Q = [2.5, 2.4, 2.3, 2.2, 2.1]  # per joint
 
 
 def rule(partner: str = "b", sha: str = "x", **over: Any) -> dict[str, Any]:
@@ -39,20 +39,21 @@ def sha_of(path: Path) -> str:
 
 
 def test_the_radius_is_the_quantile_times_floor_plus_the_partners_distance() -> None:
-    r = PartnerRadii("b", "x", Q, tuple(FLOOR))
+    r = PartnerRadii("b", "x", tuple(Q), tuple(FLOOR))
     est = np.arange(10, dtype=np.float64)
     other = est.copy()
     other[0] += 3.0
     other[1] += 4.0  # joint 1: 5 mm apart
     other[9] -= 1.0  # joint 5: 1 mm apart
     got = r.radii(est, other)
-    assert got == pytest.approx([Q * (0.01 + 5.0), Q * 0.02, Q * 0.03, Q * 0.04,
-                                 Q * (0.05 + 1.0)])
+    assert got == pytest.approx([2.5 * (0.01 + 5.0), 2.4 * 0.02, 2.3 * 0.03, 2.2 * 0.04,
+                                 2.1 * (0.05 + 1.0)])
 
 
 @pytest.mark.parametrize("bad", [
     rule(kind="other"), rule(floor_mm=[0.1] * 4), rule(floor_mm=[0.1, 0.1, 0.1, 0.1, -1]),
-    rule(quantile=0), rule(quantile="x"), rule(floor_mm=[0.1, 0.1, 0.1, 0.1, math.inf]),
+    rule(quantile=[2.0] * 4), rule(quantile=[2.0, 2.0, 2.0, 2.0, 0.0]), rule(quantile=2.0),
+    rule(quantile="xxxxx"), rule(floor_mm=[0.1, 0.1, 0.1, 0.1, math.inf]),
     {"kind": PARTNER_KIND}, "not a block",
 ])
 def test_a_broken_rule_is_logged_and_ignored(bad: Any, caplog: pytest.LogCaptureFixture) -> None:
@@ -72,7 +73,7 @@ def test_the_estimator_asks_the_partner_and_streams_radii_that_follow_the_readin
         got = est.predict(*reading, section=3)
         mine = [(j.x_mm, j.y_mm) for j in got.joints]
         # the linear test model: the partner's estimate is 2x, so the distance is |estimate|
-        want = [Q * (f + math.hypot(x, y)) for f, (x, y) in zip(FLOOR, mine, strict=True)]
+        want = [q * (f + math.hypot(x, y)) for q, f, (x, y) in zip(Q, FLOOR, mine, strict=True)]
         assert [j.r90_mm for j in got.joints] == pytest.approx(want, rel=1e-5)
     assert got.r90_mm != dict(enumerate(FIXED, start=1))
 

@@ -127,7 +127,7 @@ def test_every_shipped_model_carries_the_calibration_its_coverage_report_checked
     import json
     from pathlib import Path
 
-    from cdmsense.estimator.intervals import radii_of
+    from cdmsense.estimator.intervals import partner_of, radii_of
 
     models = Path(__file__).resolve().parents[3] / "models"
     report = json.loads((models / "intervals.json").read_text())
@@ -135,4 +135,9 @@ def test_every_shipped_model_carries_the_calibration_its_coverage_report_checked
     for name in ("paper", "fast", "full"):
         radii = radii_of(json.loads((models / f"{name}.json").read_text()), name)
         assert radii is not None and all(r is not None and r > 0 for r in radii), name
-        assert checked[name]["radius_mm"] == list(radii), name  # the same calibration
+        rule = partner_of(json.loads((models / f"{name}.json").read_text()), name)
+        if rule is None:
+            assert checked[name]["radius_mm"] == list(radii), name  # the same calibration
+        else:  # radii per row (training.partner_intervals): the same rule was checked
+            assert checked[name]["partner"]["quantile"] == list(rule.quantile), name
+            assert checked[name]["partner"]["floor_mm"] == list(rule.floor_mm), name

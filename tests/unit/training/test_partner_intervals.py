@@ -44,12 +44,15 @@ def test_partner_radii_hold_the_level_on_easy_and_hard_campaigns_a_fixed_radius_
             assert not 0.85 <= fixed_cov <= 0.95, (difficulty, fixed_cov)
 
 
-def test_the_quantile_is_the_conformal_rank_of_the_pooled_scores() -> None:
-    errors = np.array([[1.0, 2.0], [3.0, 4.0]]).repeat(5, axis=0).reshape(-1, 5)
+def test_the_quantile_is_each_joints_conformal_rank_or_one_pooled_rank() -> None:
+    rng = np.random.default_rng(1)
+    errors = rng.exponential(1.0, (40, 5)) * np.arange(1.0, 6.0)
     distances = np.ones_like(errors)
+    rank = int(np.ceil((40 + 1) * 0.9)) - 1
     q = partner_quantile(errors, distances, np.zeros(5))
-    scores = np.sort(errors.reshape(-1))
-    assert q == scores[int(np.ceil((scores.size + 1) * 0.9)) - 1]
+    assert list(q) == [np.sort(errors[:, k])[rank] for k in range(5)]
+    pooled = partner_quantile(errors, distances, np.zeros(5), pooled=True)
+    assert list(pooled) == [np.sort(errors.reshape(-1))[int(np.ceil(201 * 0.9)) - 1]] * 5
 
 
 pytest.importorskip("torch")
@@ -68,7 +71,8 @@ def test_calibrating_the_shipped_pair_writes_a_rule_the_daemon_reads(tmp_path: P
     rule = calibrate_partner(tmp_path / "full.onnx", tmp_path / "depth.onnx", cal)
     sidecar = json.loads((tmp_path / "full.json").read_text())
     read = partner_of(sidecar)
-    assert read is not None and read.model == "depth" and read.quantile == rule["quantile"]
+    assert read is not None and read.model == "depth"
+    assert list(read.quantile) == rule["quantile"] and len(rule["quantile"]) == 5
     assert read.onnx_sha256 == json.loads((MODELS / "depth.json").read_text())["onnx_sha256"]
     assert rule["calibration"]["digests"] == [t.digest for t in cal.trials]
     # the fixed radii stay (the daemon's fallback), and the ONNX file is untouched
@@ -81,3 +85,15 @@ def test_calibrating_the_shipped_pair_writes_a_rule_the_daemon_reads(tmp_path: P
     assert 0.0 < scored["partner"]["total"]["coverage"] <= 1.0
     with pytest.raises(ValueError, match="calibrated the intervals"):
         check([tmp_path / "full.onnx"], [("cal", tmp_path / "cal.zip")])
+
+
+def test_recalibrating_the_fixed_radii_keeps_the_partner_rule(tmp_path: Path) -> None:
+    from cdmsense.training.intervals import write_intervals
+
+    for suffix in (".onnx", ".json"):
+        shutil.copy(MODELS / f"full{suffix}", tmp_path / f"full{suffix}")
+    shipped = json.loads((MODELS / "full.json").read_text())["intervals"]
+    fixed = {k: v for k, v in shipped.items() if k != "partner"}
+    write_intervals(tmp_path / "full.onnx", {**fixed, "radius_mm": [1.0] * 5})
+    block = json.loads((tmp_path / "full.json").read_text())["intervals"]
+    assert block["radius_mm"] == [1.0] * 5 and block["partner"] == shipped["partner"]
