@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -111,11 +113,20 @@ def run(models_dir: Path, calls: int) -> list[dict[str, Any]]:
     if (models_dir / "depth.onnx").is_file():
         # The depth model as the stream calls it: every sample, at any depth (here between the
         # sections), the depth input from the encoders' mean.
-        depth_est = Estimator([models_dir], active="depth")
+        # With its partner (the full model) beside it, each estimate also asks the partner for
+        # the radii (estimator.intervals.PartnerRadii); alone, it streams its fixed radii: the
+        # same inputs, one after the other, in the same run.
         x_any = _inputs_any_depth()
-        t = time_calls(lambda a, b, c, d: depth_est.predict(a, b, c, d, 3), x_any, calls)
-        rows.append({"what": "Estimator (depth, any depth)", "width": None,
-                     "precision": "", "outputs": None, **t})
+        with tempfile.TemporaryDirectory() as alone:
+            for suffix in (".onnx", ".json"):
+                shutil.copy(models_dir / f"depth{suffix}", Path(alone) / f"depth{suffix}")
+            for label, folder in (("with its partner: radii per estimate", models_dir),
+                                  ("alone: fixed radii", Path(alone))):
+                depth_est = Estimator([folder], active="depth")
+                t = time_calls(lambda a, b, c, d, e=depth_est: e.predict(a, b, c, d, 3),
+                               x_any, calls)
+                rows.append({"what": f"Estimator (depth, any depth, {label})", "width": None,
+                             "precision": "", "outputs": None, **t})
     return rows
 
 
