@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import pytest
 from playwright.async_api import Browser, Page
 
 from cdmsense.config import Settings
-from cdmsense.estimator.intervals import radii_of
+from cdmsense.estimator.intervals import partner_of
 from support.browser import DOCS_IMG, REPO, Console, open_dashboard, rest, rig_ready
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
@@ -57,16 +58,19 @@ async def test_without_a_camera_the_whole_shape_is_drawn_with_its_band(
         "window.cdmsense.shapeView.drawn.joints.filter((j) => j.style === 'estimate').length"
         " === 5 && window.cdmsense.shapeView.drawn.band !== null", timeout=15000)
     d = await drawn(page)
-    radii = radii_of(json.loads((REPO / "models" / "depth.json").read_text()))
-    assert radii is not None
+    # The shipped depth model's radii follow the reading (its partner, the full model, is
+    # shipped beside it): each at least its rule's quantile times its floor, frame by frame.
+    rule = partner_of(json.loads((REPO / "models" / "depth.json").read_text()))
+    assert rule is not None
     band = d["band"]
+    radii = [c["r90_mm"] for c in band["circles"]]
     # A circle of each joint's radius, at the canvas' scale, and a band as wide as the largest.
     assert [c["n"] for c in band["circles"]] == [1, 2, 3, 4, 5]
-    for c, r in zip(band["circles"], radii, strict=True):
-        assert c["r90_mm"] == pytest.approx(r, abs=1e-3)
+    for c, q, floor in zip(band["circles"], rule.quantile, rule.floor_mm, strict=True):
+        assert c["r90_mm"] >= round(q * floor, 3) > 0
         # The frame carries r90_mm to 3 decimals (0.1144 is sent as 0.114): scale what was sent.
         assert c["radius_px"] == pytest.approx(c["r90_mm"] * band["px_per_mm"], rel=1e-3)
-    assert band["max_half_width_mm"] == pytest.approx(max(r for r in radii if r), abs=1e-3)
+    assert band["max_half_width_mm"] == pytest.approx(max(radii), abs=1e-3)
     # Its extent: around every drawn joint, at least the tip's radius beyond the tip's centre.
     box = band["box"]
     tip = next(j for j in d["joints"] if j["n"] == 5)
@@ -79,8 +83,12 @@ async def test_without_a_camera_the_whole_shape_is_drawn_with_its_band(
     # The table gives each joint's interval with its unit; no camera columns, switch or panel.
     await page.wait_for_timeout(400)
     cells = await page.locator("#joint-table td.r90").all_inner_texts()
-    # As the frame sent them (3 decimals: 1.2653 goes as 1.265, shown as 1.26).
-    assert cells == [f"± {round(r, 3):.2f}" for r in radii if r is not None], cells
+    # As a frame sent them, two decimals: the table is refreshed a few times a second from the
+    # latest frame, whose radii the readings' noise moves (they follow the reading), so each
+    # is checked against its rule's least radius, not against the frame drawn above.
+    assert len(cells) == 5 and all(re.fullmatch(r"± \d+\.\d\d", c) for c in cells), cells
+    for c, q, floor in zip(cells, rule.quantile, rule.floor_mm, strict=True):
+        assert float(c[2:]) >= round(q * floor, 2), cells
     assert "mm" in await page.locator("#joint-table thead").inner_text()
     assert "no-camera" in (await page.get_attribute("#joint-table", "class") or "")
     assert not await page.locator("#joint-table td.cam").first.is_visible()
