@@ -144,6 +144,15 @@ def _split_summary(split: Any) -> dict[str, Any] | None:
     return out
 
 
+def _intervals_kind(active: _Active | None) -> str | None:
+    """What the active model's ``r90_mm`` are: per reading (with its partner), fixed, none."""
+    if active is None:
+        return None
+    if active.partner is not None and active.partner_radii is not None:
+        return f"per reading: scaled by the distance to {active.partner.name}'s estimate"
+    return None if active.radii is None else "fixed per joint"
+
+
 def scan_models(dirs: Sequence[Path]) -> dict[str, ModelEntry]:
     """Every ``*.onnx`` under ``dirs`` (not recursive), sidecar-checked; first folder wins,
     and its entry lists the files of the same name it shadows."""
@@ -421,6 +430,7 @@ class Estimator:
             "models": len(self._entries),
             "history_resets": None if active is None or active.history is None
             else dict(active.history.by_reason),
+            "intervals": _intervals_kind(active),
         }
 
     def collect_metrics(self) -> Iterator[Metric]:
