@@ -78,13 +78,9 @@ def trial_bootstrap_quantile(errors: ErrorTable, scales: Sequence[float | None],
     return float(np.percentile(qs, 100 * confidence))
 
 
-def calibrate_on_campaign(onnx_path: Path, train_data: Dataset, calibration: Dataset,
-                          level: float = INTERVAL_LEVEL,
-                          confidence: float | None = None) -> dict[str, Any]:
-    """Calibrate ``onnx_path``'s intervals on every trial of ``calibration`` (scales from its
-    training trials in ``train_data``) and write them into its sidecar. Raises ValueError when
-    a calibration trial is one the model trained or validated on (then it is not held out)."""
-    model = OnnxModel(onnx_path)
+def require_unseen(model: OnnxModel, calibration: Dataset) -> None:
+    """ValueError when a trial of ``calibration`` is in the model's own split (trained,
+    validated or tested on: then it is not held out), found by content."""
     sidecar = model.sidecar.raw
     split = Split.from_dict(sidecar["split"])
     digests: dict[str, str] = (sidecar.get("dataset") or {}).get("trial_digests") or {}
@@ -93,6 +89,17 @@ def calibrate_on_campaign(onnx_path: Path, train_data: Dataset, calibration: Dat
     if reused:
         raise ValueError(f"{calibration.path}: trial(s) {', '.join(reused[:3])} are in "
                          f"{model.name}'s own split; calibrate on a campaign it never saw")
+
+
+def calibrate_on_campaign(onnx_path: Path, train_data: Dataset, calibration: Dataset,
+                          level: float = INTERVAL_LEVEL,
+                          confidence: float | None = None) -> dict[str, Any]:
+    """Calibrate ``onnx_path``'s intervals on every trial of ``calibration`` (scales from its
+    training trials in ``train_data``) and write them into its sidecar. Raises ValueError when
+    a calibration trial is one the model trained or validated on (then it is not held out)."""
+    model = OnnxModel(onnx_path)
+    split = Split.from_dict(model.sidecar.raw["split"])
+    require_unseen(model, calibration)
     scales = joint_scales(model_errors(model, train_data.subset(split.train)))
     errors = model_errors(model, calibration.trials)
     block = calibrate(errors, scales, level)

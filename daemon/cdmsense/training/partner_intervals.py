@@ -52,7 +52,8 @@ from cdmsense.estimator.intervals import (
 )
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.estimator.sidecar import ModelError
-from cdmsense.training.dataset import Dataset, Split, Trial, inputs_of, load_dataset
+from cdmsense.training.calibration_campaign import require_unseen
+from cdmsense.training.dataset import Dataset, Trial, inputs_of, load_dataset
 from cdmsense.training.intervals import (
     TARGET_COVERAGE,
     calibrated_digests,
@@ -95,18 +96,6 @@ def _full_shape(path: Path) -> OnnxModel:
     return model
 
 
-def _unseen(model: OnnxModel, data: Dataset) -> None:
-    """ValueError when a trial of ``data`` is in the model's own split (then not held out)."""
-    sc = model.sidecar.raw
-    split = Split.from_dict(sc["split"])
-    digests: dict[str, str] = (sc.get("dataset") or {}).get("trial_digests") or {}
-    seen = {digests[n] for n in (*split.train, *split.validation, *split.test) if n in digests}
-    reused = [t.name for t in data.trials if t.digest in seen]
-    if reused:
-        raise ValueError(f"{data.path}: trial(s) {', '.join(reused[:3])} are in {model.name}'s "
-                         "own split; calibrate on a campaign neither model saw")
-
-
 def partner_quantile(errors: FloatArray, distances: FloatArray, floor: FloatArray,
                      level: float = INTERVAL_LEVEL, *, pooled: bool = False) -> FloatArray:
     """Per joint, the split-conformal quantile of the scores ``error / (floor + distance)``
@@ -130,7 +119,7 @@ def calibrate_partner(onnx_path: Path, partner_path: Path, calibration: Dataset,
     fallback), calibrated on every trial of ``calibration``; returns the rule's block."""
     model, partner = _full_shape(onnx_path), _full_shape(partner_path)
     for m in (model, partner):
-        _unseen(m, calibration)
+        require_unseen(m, calibration)
     floor = floor_share * _scales(model)
     trials = list(calibration.trials)
     errors = model_errors(model, trials).errors
