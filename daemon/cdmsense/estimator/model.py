@@ -52,8 +52,21 @@ def checked_session(path: Path, sidecar: Sidecar, threads: int) -> Any:
                          f"{type(exc).__name__}: {str(exc).strip()[:300]}") from exc
 
 
-class OnnxModel:
-    """A checked, ready session: :meth:`predict_one` for the stream, :meth:`predict` for batches."""
+def has_width(arg: Any, width: int) -> bool:
+    """Whether a graph's input or output (``session.get_inputs()[k]``) is ``[batch, width]``
+    (a named, symbolic second axis passes: the first inference checks it)."""
+    shape = list(arg.shape)
+    return len(shape) == 2 and (not isinstance(shape[1], int) or shape[1] == width)
+
+
+class CheckedOnnxModel:
+    """What the stateless and the history model share: the model file and its sidecar, a
+    session of ``threads`` threads whose graph the subclass checks against the sidecar
+    (:meth:`_check_io`), the name and output width, and the warm-up. Each subclass keeps its own
+    :meth:`predict_one`, the hot path, free of any indirection.
+
+    A plain base class, not an ``abc.ABC``: the estimator tells the two apart with
+    ``isinstance`` on every estimate, and ``ABCMeta``'s instance check is slower than type's."""
 
     def __init__(self, path: Path, *, threads: int = 1) -> None:
         self.path = Path(path)
@@ -61,19 +74,12 @@ class OnnxModel:
         if not self.path.is_file():
             raise ModelError(f"{self.path}: no such model file")
         self.sidecar: Sidecar = load_sidecar(self.path)
+        self._check_sidecar()
         self._session = checked_session(self.path, self.sidecar, threads)
-        self._check_io()
         self.threads = threads
+        self._check_io()
         self._input = self.sidecar.input_name
         self._output = self.sidecar.output_name
-        self._width = self.sidecar.input_width
-        self._buf = np.zeros((1, self._width), dtype=np.float32)
-        probe = self.predict(np.array([[512.0, 512.0, 50.0, 50.0, 50.0][:self._width]]))
-        if probe.shape != (1, self.sidecar.output_width) or not np.all(np.isfinite(probe)):
-            raise ModelError(f"{self.path.name}: a trial inference gave {probe.shape} "
-                             f"{probe.ravel()[:4]}, not {self.sidecar.output_width} finite values")
-        for _ in range(WARMUP_CALLS):  # the first calls of a fresh session are ~10x slower
-            self.predict_one(512.0, 512.0, 50.0, 50.0)
 
     @property
     def name(self) -> str:
@@ -82,6 +88,40 @@ class OnnxModel:
     @property
     def output_width(self) -> int:
         return self.sidecar.output_width
+
+    def _check_sidecar(self) -> None:
+        """What a subclass reads from the sidecar before the session is made (nothing here)."""
+
+    def _check_io(self) -> None:
+        """:class:`ModelError` when the graph's inputs and outputs are not the sidecar's."""
+        raise NotImplementedError
+
+    def predict_one(self, rl: float, rr: float, el_mm: float, er_mm: float) -> Any:
+        """One sample; the float32 output row."""
+        raise NotImplementedError
+
+    def _refuse_unless(self, ok: bool, out: Any) -> None:
+        """:class:`ModelError` when a trial inference (``out``) was not ``ok``."""
+        if not ok:
+            raise ModelError(f"{self.path.name}: a trial inference gave {out.shape} "
+                             f"{out.ravel()[:4]}, not {self.sidecar.output_width} finite values")
+
+    def _warm_up(self) -> None:
+        for _ in range(WARMUP_CALLS):  # the first calls of a fresh session are ~10x slower
+            self.predict_one(512.0, 512.0, 50.0, 50.0)
+
+
+class OnnxModel(CheckedOnnxModel):
+    """A checked, ready session: :meth:`predict_one` for the stream, :meth:`predict` for batches."""
+
+    def __init__(self, path: Path, *, threads: int = 1) -> None:
+        super().__init__(path, threads=threads)
+        self._width = self.sidecar.input_width
+        self._buf = np.zeros((1, self._width), dtype=np.float32)
+        probe = self.predict(np.array([[512.0, 512.0, 50.0, 50.0, 50.0][:self._width]]))
+        self._refuse_unless(probe.shape == (1, self.sidecar.output_width)
+                            and bool(np.all(np.isfinite(probe))), probe)
+        self._warm_up()
 
     def _check_io(self) -> None:
         sc = self.sidecar
@@ -98,10 +138,9 @@ class OnnxModel:
                                  ("output", outputs[0], sc.output_width)):
             if arg.type != "tensor(float)":
                 raise ModelError(f"{where}: {kind} {arg.name} is {arg.type}, not float32")
-            shape = list(arg.shape)
-            if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != width):
-                raise ModelError(f"{where}: {kind} {arg.name} has shape {shape}, the sidecar "
-                                 f"says [batch, {width}]")
+            if not has_width(arg, width):
+                raise ModelError(f"{where}: {kind} {arg.name} has shape {list(arg.shape)}, the "
+                                 f"sidecar says [batch, {width}]")
 
     @property
     def takes_depth(self) -> bool:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from cdmsense.estimator.model import OnnxModel, checked_session
+from cdmsense.estimator.model import CheckedOnnxModel, OnnxModel, has_width
 from cdmsense.estimator.sidecar import ModelError, Sidecar, load_sidecar
 
 STATE_IN = "state_in"
@@ -66,20 +66,11 @@ def state_stride(sidecar: Sidecar) -> int:
     return value
 
 
-class HistoryOnnxModel:
+class HistoryOnnxModel(CheckedOnnxModel):
     """A checked stateful session: :meth:`predict_one` feeds one sample and keeps the state."""
 
     def __init__(self, path: Path, *, threads: int = 1) -> None:
-        self.path = Path(path)
-        self._name = self.path.stem  # read on every estimate: Path.stem costs ~1 µs a call
-        if not self.path.is_file():
-            raise ModelError(f"{self.path}: no such model file")
-        self.sidecar: Sidecar = load_sidecar(self.path)
-        self.width = state_width(self.sidecar)
-        self._session = checked_session(self.path, self.sidecar, threads)
-        self.threads = threads
-        self._check_io()
-        self._input = self.sidecar.input_name
+        super().__init__(path, threads=threads)
         # The graph reads and writes these buffers in place (IO binding): no array is made per
         # estimate, which takes ~4 µs off the p50 and about a third off the p99 against
         # session.run (bench/inference.py). The state ping-pongs between two buffers, one
@@ -99,22 +90,15 @@ class HistoryOnnxModel:
         self.resets = 0
         for _ in range(8):  # a trial run: finite outputs, a state of the declared shape
             out = self.predict_one(512.0, 512.0, 50.0, 50.0)
-        if out.shape != (self.sidecar.output_width,) or not np.all(np.isfinite(out)) \
-                or not np.all(np.isfinite(self._states[self._cur])):
-            raise ModelError(f"{self.path.name}: a trial inference gave {out.shape} {out[:4]}, "
-                             f"not {self.sidecar.output_width} finite values")
-        for _ in range(32):  # the first calls of a fresh session are ~10x slower
-            self.predict_one(512.0, 512.0, 50.0, 50.0)
+        self._refuse_unless(out.shape == (self.sidecar.output_width,)
+                            and bool(np.all(np.isfinite(out)))
+                            and bool(np.all(np.isfinite(self._states[self._cur]))), out)
+        self._warm_up()
         self.reset()
         self.resets = 0
 
-    @property
-    def name(self) -> str:
-        return self._name
-
-    @property
-    def output_width(self) -> int:
-        return self.sidecar.output_width
+    def _check_sidecar(self) -> None:
+        self.width = state_width(self.sidecar)
 
     @property
     def state(self) -> np.ndarray:
@@ -146,11 +130,9 @@ class HistoryOnnxModel:
                                  ("output", outputs[sc.output_name], sc.output_width),
                                  ("input", inputs[STATE_IN], self.width),
                                  ("output", outputs[STATE_OUT], self.width)):
-            shape = list(arg.shape)
-            if arg.type != "tensor(float)" or len(shape) != 2 or (
-                    isinstance(shape[1], int) and shape[1] != width):
-                raise ModelError(f"{where}: {kind} {arg.name} is {arg.type} {shape}, the "
-                                 f"sidecar says float32 [batch, {width}]")
+            if arg.type != "tensor(float)" or not has_width(arg, width):
+                raise ModelError(f"{where}: {kind} {arg.name} is {arg.type} {list(arg.shape)}, "
+                                 f"the sidecar says float32 [batch, {width}]")
 
     def reset(self) -> None:
         """Forget the history: the next sample starts it afresh."""
