@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Awaitable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
@@ -123,15 +123,6 @@ def rig_error(exc: RigError) -> HTTPException:
     return HTTPException(status.HTTP_502_BAD_GATEWAY, str(exc))
 
 
-async def _send(call: Awaitable[None], command: str) -> CommandResult:
-    """Await one rig command; a rig fault becomes the HTTP answer that says what went wrong."""
-    try:
-        await call
-    except RigError as exc:
-        raise rig_error(exc) from exc
-    return CommandResult(command=command)
-
-
 def client_of(request: Request) -> str:
     """The client's address as the server saw it (``host:port``)."""
     client = request.client
@@ -154,6 +145,27 @@ def manual(services: Services, command: str) -> Iterator[None]:
         except (EStopLatched, RigBusy) as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
         yield
+
+
+async def _command(services: Services, command: str, send: Callable[[], Awaitable[None]],
+                   *, response: Response | None = None, wait: bool = False) -> CommandResult:
+    """Admit one manual command (:func:`manual`: 409 while latched, while a trial, a campaign or
+    the scan mode owns the rig), then ``send()`` it to the rig, a fault the HTTP answer that
+    says what went wrong (:func:`rig_error`). ``send`` is called only once admitted: a refused
+    command is never sent, nor its coroutine made. A command that may wait for DONE (MOVE,
+    SLIDE, HOME) passes its ``response``: DONE not in its time is 202 with ``done: false``, not
+    a fault; after a ``wait`` the answer says ``done: true``."""
+    with manual(services, command):
+        try:
+            await send()
+        except DoneTimeout as exc:
+            if response is None:
+                raise rig_error(exc) from exc
+            response.status_code = status.HTTP_202_ACCEPTED
+            return CommandResult(command=command, done=False, detail=str(exc))
+        except RigError as exc:
+            raise rig_error(exc) from exc
+    return CommandResult(command=command, done=True if wait else None)
 
 
 RIG_ERRORS: dict[int | str, dict[str, str]] = {
@@ -207,17 +219,11 @@ def router() -> APIRouter:
         the motion is still going after `timeout_s`. Refused (409) while the e-stop is latched
         and while a trial or a campaign owns the rig.
         """
-        command = f"MOVE {body.actuator} {body.target}"
-        with manual(services, command):
-            try:
-                await services.rig.move(body.actuator, body.target, wait=body.wait,
-                                        timeout_s=body.timeout_s)
-            except DoneTimeout as exc:
-                response.status_code = status.HTTP_202_ACCEPTED
-                return CommandResult(command=command, done=False, detail=str(exc))
-            except RigError as exc:
-                raise rig_error(exc) from exc
-        return CommandResult(command=command, done=True if body.wait else None)
+        return await _command(
+            services, f"MOVE {body.actuator} {body.target}",
+            lambda: services.rig.move(body.actuator, body.target, wait=body.wait,
+                                      timeout_s=body.timeout_s),
+            response=response, wait=body.wait)
 
     @api.post("/stop", response_model=CommandResult, responses=STOP_RESPONSES,
               openapi_extra={"requestBody": {"required": False, "content": {
@@ -284,15 +290,12 @@ def router() -> APIRouter:
     async def zero(services: ServicesDep) -> CommandResult:
         """Zero both encoders: the racks' current positions become 0 (E_L = E_R = 0 mm there).
         Refused while latched and while a trial or a campaign owns the rig."""
-        with manual(services, "ZERO"):
-            return await _send(services.rig.zero(), "ZERO")
+        return await _command(services, "ZERO", services.rig.zero)
 
     @api.post("/rate", response_model=CommandResult, dependencies=[TokenDep])
     async def rate(body: RateRequest, services: ServicesDep) -> CommandResult:
         """Set the firmware's sample rate in Hz (refused while a trial or a campaign runs)."""
-        command = f"RATE {body.hz}"
-        with manual(services, command):
-            return await _send(services.rig.set_rate(body.hz), command)
+        return await _command(services, f"RATE {body.hz}", lambda: services.rig.set_rate(body.hz))
 
     @api.post("/slide", response_model=CommandResult, dependencies=[TokenDep],
               responses={202: {"model": CommandResult,
@@ -303,17 +306,11 @@ def router() -> APIRouter:
         With `wait`, answers when the firmware reports DONE, or with 202 and `done: false` if
         the racks are still going after `timeout_s` (a long slide is not a fault). Refused
         while latched and while a trial or a campaign owns the rig."""
-        command = f"SLIDE {body.side} {body.target}"
-        with manual(services, command):
-            try:
-                await services.rig.slide(body.side, body.target, wait=body.wait,
-                                         timeout_s=body.timeout_s)
-            except DoneTimeout as exc:
-                response.status_code = status.HTTP_202_ACCEPTED
-                return CommandResult(command=command, done=False, detail=str(exc))
-            except RigError as exc:
-                raise rig_error(exc) from exc
-        return CommandResult(command=command, done=True if body.wait else None)
+        return await _command(
+            services, f"SLIDE {body.side} {body.target}",
+            lambda: services.rig.slide(body.side, body.target, wait=body.wait,
+                                       timeout_s=body.timeout_s),
+            response=response, wait=body.wait)
 
     @api.post("/home", response_model=CommandResult, dependencies=[TokenDep],
               responses={202: {"model": CommandResult,
@@ -324,15 +321,9 @@ def router() -> APIRouter:
         home switch at the retracted end stop, and that position becomes encoder count 0
         (E = 0 mm with the sensor tip at the CDM base). A motion command: refused (409) while
         the e-stop is latched and while a trial or a campaign owns the rig."""
-        command = f"HOME {body.side}"
-        with manual(services, command):
-            try:
-                await services.rig.home(body.side, wait=body.wait, timeout_s=body.timeout_s)
-            except DoneTimeout as exc:
-                response.status_code = status.HTTP_202_ACCEPTED
-                return CommandResult(command=command, done=False, detail=str(exc))
-            except RigError as exc:
-                raise rig_error(exc) from exc
-        return CommandResult(command=command, done=True if body.wait else None)
+        return await _command(
+            services, f"HOME {body.side}",
+            lambda: services.rig.home(body.side, wait=body.wait, timeout_s=body.timeout_s),
+            response=response, wait=body.wait)
 
     return api
