@@ -20,10 +20,8 @@ of the same size, a small GRU over rows, and the shipped fast model.
 
 from __future__ import annotations
 
-import argparse
 import io
 import platform
-import sys
 import time
 import warnings
 from dataclasses import asdict, replace
@@ -45,6 +43,7 @@ from cdmsense.training.dataset import (
     split_by_trial,
     targets_of,
 )
+from cdmsense.training.history_cli import add_quiet, build_parser, torch_missing
 from cdmsense.training.history_features import (
     PLAY_WIDTHS,
     SIGNALS,
@@ -255,22 +254,11 @@ def split_of(sidecar: dict[str, Any]) -> Split:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("build", help="train and export the history model")
-    b.add_argument("--data", type=Path, required=True,
-                   help="a campaign archive recorded with --pattern mixed")
-    b.add_argument("--out", type=Path, default=Path("models"), help="folder [models]")
-    b.add_argument("--seed", type=int, default=0, help="split and training seed [0]")
-    b.add_argument("--epochs", type=int, default=HISTORY_CONFIG.epochs)
-    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser, b = build_parser(__doc__.splitlines()[0], "train and export the history model",
+                             epochs=HISTORY_CONFIG.epochs)
+    add_quiet(b, "no progress bar")
     args = parser.parse_args(argv)
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        from cdmsense.training.train import TRAIN_EXTRA_HINT
-
-        print(TRAIN_EXTRA_HINT, file=sys.stderr)
+    if torch_missing():
         return 2
     cfg = replace(HISTORY_CONFIG, seed=args.seed, epochs=args.epochs)
     path, sc, _ = train_history(args.data, args.out, cfg, progress=not args.quiet)

@@ -44,6 +44,7 @@ import numpy.typing as npt
 
 from cdmsense.training import ablation
 from cdmsense.training.dataset import Trial, load_dataset, split_by_trial, targets_of
+from cdmsense.training.history_cli import add_campaigns, add_quiet, torch_missing
 from cdmsense.training.history_eval import CLASSES, TARGET_REDUCTION, class_summary, row_classes
 from cdmsense.training.train import TrainConfig
 
@@ -284,10 +285,9 @@ def main(argv: list[str] | None = None) -> int:
         description="Where history helps: the TCN against the stateless network of the same "
                     "size and budget on input subsets (RFS and the section, encoders only, "
                     "all four, RFS alone), scored on a fresh campaign per row class (mm).")
-    parser.add_argument("--train-data", type=Path, required=True,
-                        help="the mixed campaign the history model trains on (make model's)")
-    parser.add_argument("--fresh", type=Path, required=True,
-                        help="a fresh mixed-pattern campaign (another seed; none of it trained)")
+    add_campaigns(parser,
+                  train_help="the mixed campaign the history model trains on (make model's)",
+                  fresh_help="a fresh mixed-pattern campaign (another seed; none of it trained)")
     parser.add_argument("--subsets", default=",".join(SUBSETS),
                         help=f"comma-separated, in order [{','.join(SUBSETS)}]")
     parser.add_argument("--seeds", default=",".join(map(str, DEFAULT_SEEDS)),
@@ -298,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shipped", type=Path, default=Path("models/history.json"),
                         help="the shipped history sidecar, to say whether the split is its own")
     parser.add_argument("--out", type=Path, help="write the report JSON here (after each subset)")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_quiet(parser)
     args = parser.parse_args(argv)
     subsets = [s for s in args.subsets.split(",") if s]
     unknown = [s for s in subsets if s not in SUBSETS]
@@ -316,12 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     for p in (args.train_data, args.fresh):
         if not p.is_file():
             parser.error(f"{p}: no such campaign archive")
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        from cdmsense.training.train import TRAIN_EXTRA_HINT
-
-        print(TRAIN_EXTRA_HINT, file=sys.stderr)
+    if torch_missing():
         return 2
     report = evaluate(args.train_data, args.fresh, subsets=subsets, seeds=seeds,
                       epochs=args.epochs, split_seed=args.split_seed,

@@ -46,6 +46,7 @@ from cdmsense.estimator.state import HistoryOnnxModel
 from cdmsense.estimator.timing import cpu_time_calls, time_calls
 from cdmsense.training.dataset import Split, Trial, load_dataset, targets_of
 from cdmsense.training.history import HISTORY_CONFIG
+from cdmsense.training.history_cli import add_campaigns
 from cdmsense.training.stats import BOOTSTRAP_SEED, CI_LEVEL
 from cdmsense.training.train import TrainConfig, fit_network
 
@@ -517,10 +518,9 @@ def targets_markdown(report: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/history.onnx"))
-    parser.add_argument("--train-data", type=Path,
-                        help="the mixed campaign the history model was trained on")
-    parser.add_argument("--fresh", type=Path, required=True,
-                        help="a fresh mixed-pattern campaign (another seed)")
+    add_campaigns(parser, train_help="the mixed campaign the history model was trained on",
+                  fresh_help="a fresh mixed-pattern campaign (another seed)",
+                  train_required=False)
     parser.add_argument("--fast", type=Path, default=Path("models/fast.onnx"),
                         help="the shipped stateless model for reference ('' for none)")
     parser.add_argument("--no-gru", action="store_true", help="skip the GRU comparator")

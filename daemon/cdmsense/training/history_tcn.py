@@ -431,31 +431,21 @@ def write_figures(path: Any, test: list[Trial], fitted: FittedTcn | None = None)
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import sys
     from dataclasses import replace
-    from pathlib import Path
 
     from cdmsense.training.history import HISTORY_CONFIG
+    from cdmsense.training.history_cli import add_quiet, build_parser, torch_missing
 
-    parser = argparse.ArgumentParser(description="train the history model: a causal TCN")
-    sub = parser.add_subparsers(dest="command", required=True)
-    b = sub.add_parser("build", help="train and export the TCN history model")
-    b.add_argument("--data", type=Path, required=True,
-                   help="a campaign archive recorded with --pattern mixed")
-    b.add_argument("--out", type=Path, default=Path("models"), help="folder [models]")
-    b.add_argument("--seed", type=int, default=0, help="split and training seed [0]")
-    b.add_argument("--epochs", type=int, default=TCN_EPOCHS, help=f"[{TCN_EPOCHS}]")
+    parser, b = build_parser("train the history model: a causal TCN",
+                             "train and export the TCN history model", epochs=TCN_EPOCHS,
+                             epochs_help=f"[{TCN_EPOCHS}]")
     b.add_argument("--name", default=NAME, help=f"model name [{NAME}]")
-    b.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_quiet(b)
     args = parser.parse_args(argv)
-    try:
-        import torch
-    except ImportError:
-        from cdmsense.training.train import TRAIN_EXTRA_HINT
-
-        print(TRAIN_EXTRA_HINT, file=sys.stderr)
+    if torch_missing():
         return 2
+    import torch
+
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     cfg = replace(HISTORY_CONFIG, seed=args.seed)
