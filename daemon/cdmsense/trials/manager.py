@@ -29,17 +29,17 @@ from cdmsense.estop import REASON_PREFIX, EStopLatch, LatchEvent
 from cdmsense.rig.estop_watch import EStopWatch
 from cdmsense.store.db import Store
 from cdmsense.store.errors import StoreError
-from cdmsense.store.records import CampaignRecord, TrialRecord, TrialRow
+from cdmsense.store.records import CampaignRecord, TrialRecord
 from cdmsense.trials import campaign_policy
 from cdmsense.trials.archive import write_archive
 from cdmsense.trials.identity import Identity, campaign_identity
 from cdmsense.trials.ports import EventSink, GroundTruthSource, TrialRig
+from cdmsense.trials.progress_feed import CampaignProgressFeed
 from cdmsense.trials.runner import RunnerConfig, TrialControl, TrialRunner, UnrecordedEnd
 from cdmsense.trials.spec import CampaignSpec, TrialSpec
 from cdmsense.trials.states import (
     CAMPAIGN_TRANSITIONS,
     END_STATES,
-    FINAL_STATES,
     Event,
     InvalidTransition,
     TrialState,
@@ -116,9 +116,11 @@ class TrialManager:
         self.config = config or RunnerConfig()
         self.identity = identity
         self.estop = estop if estop is not None else EStopLatch()
+        self._progress = CampaignProgressFeed(hub, store, self.campaign_status,
+                                              lambda: self.runner.mean_step_s)
         self.runner = TrialRunner(store, rig, transition=self._transition, camera=camera,
-                                  hub=hub, config=self.config, clock=clock, on_row=self._on_row,
-                                  estop=self.estop)
+                                  hub=hub, config=self.config, clock=clock,
+                                  on_row=self._progress.on_row, estop=self.estop)
         self.estop.subscribe(self._on_estop)
         self._manual_in_flight = 0
         self._manual_commands: list[str] = []  # what holds the queue, for its waiting_for
@@ -127,9 +129,6 @@ class TrialManager:
         self._worker: asyncio.Task[None] | None = None
         self._ended: dict[int, asyncio.Event] = {}
         self._campaign_ended: dict[int, asyncio.Event] = {}
-        # per running trial: (campaign id, campaign progress without this trial's rows,
-        # rows left in the campaign when this trial had none)
-        self._row_summary: dict[int, tuple[int | None, dict[str, int], int]] = {}
         # Ends of trials the store could not write yet (a full disk): written as soon as it
         # can, shown by the status meanwhile; no other trial starts until they are written.
         self._unrecorded: dict[int, tuple[Event, str]] = {}
@@ -247,7 +246,7 @@ class TrialManager:
                     campaign_follows: bool = True) -> TrialState:
         record = self._trial(trial_id)
         new = next_state(record.state, event, f"trial {trial_id}")
-        self._row_summary.clear()  # campaign summaries are rebuilt after any state change
+        self._progress.forget()  # campaign summaries are rebuilt after any state change
         self.store.set_trial_state(trial_id, new, reason, started=event == "start",
                                    ended=new in END_STATES)
         if self.hub is not None:
@@ -309,7 +308,7 @@ class TrialManager:
         if todo.rerun_trial:
             self._rerun(campaign_id, trial_id)
         if todo.publish_progress:
-            self._publish_campaign_progress(campaign_id)
+            self._progress.publish(campaign_id)
 
     def _rerun(self, campaign_id: int, trial_id: int) -> None:
         """The e-stop ended a campaign's trial: the campaign stays held and, when resumed, runs
@@ -385,41 +384,6 @@ class TrialManager:
         self.store.set_campaign_identity(campaign_id, campaign_identity(
             campaign_id, self.rig.hello, self.config, self.identity,
             self.store.latest_calibration("camera")))
-
-    def _on_row(self, row: TrialRow, done: int) -> None:
-        """Campaign progress per row, from a summary refreshed only when a trial changes state
-        (a full campaign status costs ~2 ms on a 15-trial campaign; this costs microseconds)."""
-        if self.hub is None:
-            return
-        summary = self._row_summary.get(row.trial_id)
-        if summary is None:
-            record = self.store.trial(row.trial_id)
-            if record is None or record.campaign_id is None:
-                self._row_summary[row.trial_id] = (None, {}, 0)
-                return
-            view = self.campaign_status(record.campaign_id)
-            others = [t for t in view.trials if t.id != row.trial_id]
-            progress = view.progress.model_dump()
-            progress["done"] -= record.done_rows
-            remaining = sum(t.progress.total - t.progress.done for t in others
-                            if TrialState(t.state) not in FINAL_STATES)
-            summary = (record.campaign_id, progress, remaining + record.total_rows)
-            self._row_summary[row.trial_id] = summary
-        campaign_id, progress, remaining_at_zero = summary
-        if campaign_id is None:
-            return
-        mean = self.runner.mean_step_s
-        self.hub.publish("campaign.progress", {
-            "campaign_id": campaign_id, **progress, "done": progress["done"] + done,
-            "eta_s": None if mean is None else round(mean * (remaining_at_zero - done), 3),
-            "current_trial": row.trial_id})
-
-    def _publish_campaign_progress(self, campaign_id: int) -> None:
-        if self.hub is not None:
-            view = self.campaign_status(campaign_id)
-            self.hub.publish("campaign.progress", {
-                "campaign_id": campaign_id, **view.progress.model_dump(), "eta_s": view.eta_s,
-                "current_trial": view.current_trial})
 
     # --- lookups ------------------------------------------------------------------------------
 
