@@ -120,12 +120,12 @@ def run(models_dir: Path, calls: int) -> list[dict[str, Any]]:
         with tempfile.TemporaryDirectory() as alone:
             for suffix in (".onnx", ".json"):
                 shutil.copy(models_dir / f"depth{suffix}", Path(alone) / f"depth{suffix}")
-            for label, folder in (("with its partner: radii per estimate", models_dir),
+            for label, folder in (("+ partner: radii", models_dir),
                                   ("alone: fixed radii", Path(alone))):
                 depth_est = Estimator([folder], active="depth")
                 t = time_calls(lambda a, b, c, d, e=depth_est: e.predict(a, b, c, d, 3),
                                x_any, calls)
-                rows.append({"what": f"Estimator (depth, any depth, {label})", "width": None,
+                rows.append({"what": f"Estimator (depth {label})", "width": None,
                              "precision": "", "outputs": None, **t})
     return rows
 
