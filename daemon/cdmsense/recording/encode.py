@@ -122,14 +122,30 @@ class Encoder:
             return None
         recent = list(self._recent)
         want = (row.get("R_L"), row.get("R_R"), row.get("E_L"), row.get("E_R"))
+        # The spreads too: with the rig still, a later window often has the same means (the
+        # ADC's few levels) but other samples; matching it would replay another row.
+        want_sd = tuple(row.get(k, _UNSET) for k in ("R_L_sd", "R_R_sd", "E_L_sd", "E_R_sd"))
         for end in range(len(recent), n - 1, -1):
             window = recent[end - n:end]
             if any((b.seq - a.seq) % 2**32 != 1 for a, b in itertools.pairwise(window)):
                 continue
             avg = average_samples(window, self.mm_per_count)
-            if (avg.r_l, avg.r_r, avg.e_l_mm, avg.e_r_mm) == want:
+            if (avg.r_l, avg.r_r, avg.e_l_mm, avg.e_r_mm) == want and all(
+                    w is _UNSET or _same(w, got) for w, got in zip(
+                        want_sd, (avg.r_l_sd, avg.r_r_sd, avg.e_l_sd_mm, avg.e_r_sd_mm),
+                        strict=True)):
                 return [window[0].seq, window[-1].seq]
         return None
+
+
+_UNSET = object()  # a row without the key (an older payload): not compared
+
+
+def _same(recorded: Any, value: float) -> bool:
+    """A row's spread (null for NaN, as the row's JSON carries it) against a window's."""
+    if recorded is None:
+        return math.isnan(value)
+    return bool(recorded == value)
 
 
 def _finite(value: Any) -> Any:

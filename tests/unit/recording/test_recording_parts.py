@@ -46,6 +46,24 @@ def test_a_row_is_matched_to_the_samples_it_averaged() -> None:
     assert row["sample_seqs"] == [20, 29]
 
 
+def test_a_row_is_matched_by_its_spreads_too_not_a_later_window_of_the_same_means() -> None:
+    # The rig still: R_R sits at 510 but for samples 10 and 11 (509, 511). The row averaged
+    # samples 10..19 (mean 510, a spread); every window of 10 from 12 on has the same means and
+    # no spread, and the newest of them used to be taken: a replay then rebuilt another row.
+    samples = [p.Sample(i, 10 * i, 500.0, 509.0 if i == 10 else 511.0 if i == 11 else 510.0,
+                        2800, 2810, 10 * i, 0, 0) for i in range(60)]
+    enc = Encoder(0.02)
+    for s in samples:
+        list(enc.sample(0, s))
+    avg = average_samples(samples[10:20], 0.02)
+    event = _row(samples[10:20])
+    event["row"] = {**event["row"], "R_L_sd": avg.r_l_sd, "R_R_sd": avg.r_r_sd,  # type: ignore[dict-item]
+                    "E_L_sd": avg.e_l_sd_mm, "E_R_sd": avg.e_r_sd_mm}
+    (row,) = [json.loads(m.data) for m in enc.event(1, event) if m.topic == "/trial/row"]
+    assert row["sample_seqs"] == [10, 19]
+    assert average_samples(samples[50:60], 0.02).r_r == avg.r_r  # the trap is there
+
+
 def test_a_row_waits_for_its_last_samples_then_is_matched() -> None:
     enc = Encoder(0.02)
     samples = _samples(40)
