@@ -1,0 +1,255 @@
+"""How long the daemon's one event loop is held: by the twin's load solve, and by a big campaign.
+
+A 1 ms sleeper runs on the loop and records how late each wake-up is (its overshoot): that is
+the time something else held the loop. Two workloads, each measured the way the daemon runs it:
+
+``twin``: the twin behind a real pty (``build_pty_twin``, as ``cdmsense serve --rig sim``
+builds it, realistic profile), the daemon's rig link opening it with pyserial-asyncio, and
+actuator A swept 0..1440..0 steps (on the clock, ``--scale``) three times: with no load, with
+``--obstacle 40,80,12`` (the body pushes into a block: S-shapes), and with a 0.5 N tip load.
+Besides the loop's lag it prints the load solve's own duration per call (ms), and the firmware
+driver's step (one poll of the twin: every substep's solve up to the clock's now).
+
+``campaign``: the daemon's app (``build_services`` + ``create_app``, as ``cdmsense serve``,
+without the rig's tasks) in the loop, and one ``POST /api/campaigns`` of 50 depths x 20 repeats
+(1000 trials) through httpx's ASGI transport; lag while the request is served, and its wall
+time.
+
+    .venv/bin/python bench/loop_lag.py                    # both parts, a table
+    .venv/bin/python bench/loop_lag.py --part twin --json
+    PYTHONPATH=/path/to/other/checkout/daemon .venv/bin/python bench/loop_lag.py   # baseline
+
+Targets (the daemon's promise "nothing blocks the loop"): lag p99 <= 5 ms, max <= 20 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import functools
+import json
+import sys
+import tempfile
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+LAG_P99_TARGET_MS = 5.0
+LAG_MAX_TARGET_MS = 20.0
+PERIOD_S = 0.001
+TOKEN = "loop-lag-bench-token-0123456789"
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
+
+
+def _summary(values_ms: list[float]) -> dict[str, float]:
+    return {"n": len(values_ms), "p50_ms": _pct(values_ms, 50), "p99_ms": _pct(values_ms, 99),
+            "max_ms": max(values_ms, default=float("nan"))}
+
+
+@contextlib.asynccontextmanager
+async def loop_lag() -> AsyncIterator[list[float]]:
+    """A 1 ms sleeper on the running loop; yields the list its overshoots (ms) go into."""
+    lags: list[float] = []
+
+    async def sleeper() -> None:
+        while True:
+            t0 = time.perf_counter()
+            await asyncio.sleep(PERIOD_S)
+            lags.append((time.perf_counter() - t0 - PERIOD_S) * 1e3)
+
+    task = asyncio.create_task(sleeper(), name="bench-loop-lag")
+    try:
+        yield lags
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+def _timed(durations: list[float], fn: Callable[..., Any]) -> Callable[..., Any]:
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            durations.append((time.perf_counter() - t0) * 1e3)
+    return wrapper
+
+
+# --- the twin ---------------------------------------------------------------------------------
+
+CASES: dict[str, dict[str, Any]] = {
+    "no load": {},
+    "obstacle 40,80,12": {"obstacle_mm": (40.0, 80.0, 12.0)},
+    "tip load 0.5 N": {"tip_load_n": (0.0, 0.5)},
+}
+
+
+async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
+                    sweeps: int) -> dict[str, Any]:
+    from cdmsense.clock import MonotonicClock
+    from cdmsense.rig.link import LinkTiming, RigLink
+    from cdmsense.rig.serial_port import SerialPortOpener
+    from cdmsense.sim.params import TwinParams
+    from cdmsense.sim.service import build_pty_twin
+
+    params = TwinParams.profile("realistic", seed, **overrides)
+    clock = MonotonicClock(scale=scale)
+    solve_ms: list[float] = []
+    step_ms: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="cdmsense-bench-lag-") as tmp:
+        twin = build_pty_twin(Path(tmp) / "sim-rig.tty", params, clock)
+        twin.open()
+        world = twin.driver.firmware.world
+        kinematics = world._cdm  # noqa: SLF001 - the bench times the solve where it runs
+        kinematics._solve_loads = _timed(solve_ms, kinematics._solve_loads)  # type: ignore[method-assign]  # noqa: SLF001
+        firmware = twin.driver.firmware
+        firmware.poll = _timed(step_ms, firmware.poll)  # type: ignore[method-assign]
+        twin_task = asyncio.create_task(twin.run(), name="bench-twin")
+        link = RigLink(SerialPortOpener(str(twin.link)), LinkTiming())
+        link_task = asyncio.create_task(link.run(), name="bench-link")
+        try:
+            await link.wait_connected(10)
+            solve_ms.clear()
+            step_ms.clear()
+            t0 = time.perf_counter()
+            async with loop_lag() as lags:
+                for _ in range(sweeps):
+                    await link.move("A", params.max_steps, timeout_s=60)
+                    await link.move("A", 0, timeout_s=60)
+            wall_s = time.perf_counter() - t0
+            tip_force = world.contact_force_n
+        finally:
+            for task in (link_task, twin_task):
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+    return {"lag": _summary(lags), "solve": _summary(solve_ms), "poll": _summary(step_ms),
+            "wall_s": wall_s, "contact_force_n_end": tip_force}
+
+
+async def run_twin(args: argparse.Namespace) -> dict[str, Any]:
+    return {name: await twin_case(overrides, args.scale, args.seed, args.sweeps)
+            for name, overrides in CASES.items()}
+
+
+# --- the campaign -----------------------------------------------------------------------------
+
+async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
+    import httpx
+    from pydantic import SecretStr
+
+    from cdmsense.api.app import create_app
+    from cdmsense.compose import build_services
+    from cdmsense.config import Settings
+
+    body = {"label": "loop-lag bench", "depths": [10.0 + i for i in range(50)],
+            "repeats": 20}
+    results: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="cdmsense-bench-campaign-") as tmp:
+        settings = Settings(data_dir=Path(tmp), token=SecretStr(TOKEN), rig="sim",
+                            camera="none", web_dir=Path(tmp) / "web")
+        services = build_services(settings)
+        app = create_app(settings, services)
+        try:
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
+                                         base_url="http://127.0.0.1", timeout=60) as client:
+                for _ in range(args.repeats):
+                    results.append(await _one_campaign(client, body))
+        finally:
+            services.store.close()
+    lags = [lag for r in results for lag in r.pop("lags")]
+    return {"trials": results[0]["trials"], "posts": len(results), "lag": _summary(lags),
+            "post_ms": _summary([r["post_ms"] for r in results]),
+            "status_ms_during": _summary([s for r in results for s in r.pop("status_ms")])}
+
+
+async def _one_campaign(client: Any, body: dict[str, Any]) -> dict[str, Any]:
+    status_ms: list[float] = []
+    done = asyncio.Event()
+
+    async def status_poller() -> None:  # a dashboard asking meanwhile
+        while not done.is_set():
+            t0 = time.perf_counter()
+            (await client.get("/api/status")).raise_for_status()
+            status_ms.append((time.perf_counter() - t0) * 1e3)
+            await asyncio.sleep(0.005)
+
+    async with loop_lag() as lags:
+        poller = asyncio.create_task(status_poller())
+        await asyncio.sleep(0.02)
+        t0 = time.perf_counter()
+        answer = await client.post("/api/campaigns", json=body,
+                                   headers={"Authorization": f"Bearer {TOKEN}"})
+        post_ms = (time.perf_counter() - t0) * 1e3
+        done.set()
+        await poller
+    answer.raise_for_status()
+    return {"trials": len(answer.json()["trials"]), "post_ms": post_ms, "lags": list(lags),
+            "status_ms": status_ms}
+
+
+# --- output -----------------------------------------------------------------------------------
+
+def _verdict(lag: dict[str, float]) -> str:
+    ok = lag["p99_ms"] <= LAG_P99_TARGET_MS and lag["max_ms"] <= LAG_MAX_TARGET_MS
+    return "PASS" if ok else "FAIL"
+
+
+def _fmt(s: dict[str, float]) -> str:
+    return f"{s['p50_ms']:.2f} / {s['p99_ms']:.2f} / {s['max_ms']:.2f}"
+
+
+def print_table(result: dict[str, Any]) -> None:
+    print(f"loop lag of a {PERIOD_S * 1e3:g} ms sleeper, p50 / p99 / max ms "
+          f"(target p99 <= {LAG_P99_TARGET_MS:g}, max <= {LAG_MAX_TARGET_MS:g})")
+    for name, case in result.get("twin", {}).items():
+        print(f"twin, {name:<18}  lag {_fmt(case['lag'])}  {_verdict(case['lag'])}   "
+              f"solve {_fmt(case['solve'])} (n {case['solve']['n']})   "
+              f"poll {_fmt(case['poll'])}   sweeps {case['wall_s']:.1f} s")
+    if "campaign" in result:
+        c = result["campaign"]
+        print(f"campaign, {c['trials']} trials x{c['posts']}  lag {_fmt(c['lag'])}  "
+              f"{_verdict(c['lag'])}   POST {_fmt(c['post_ms'])}   /api/status meanwhile "
+              f"{_fmt(c['status_ms_during'])}")
+
+
+async def run(args: argparse.Namespace) -> dict[str, Any]:
+    parts: dict[str, Callable[[argparse.Namespace], Awaitable[dict[str, Any]]]] = {
+        "twin": run_twin, "campaign": run_campaign}
+    chosen = list(parts) if args.part == "all" else [args.part]
+    return {name: await parts[name](args) for name in chosen}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--part", choices=["all", "twin", "campaign"], default="all")
+    parser.add_argument("--scale", type=float, default=1.0,
+                        help="twin clock speed-up (default 1, the daemon's default)")
+    parser.add_argument("--sweeps", type=int, default=1,
+                        help="A 0..1440..0 sweeps per twin case (default 1: 7.2 s at x1)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="1000-trial campaigns posted (default 3)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    args = parser.parse_args(argv)
+    result = asyncio.run(run(args))
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print_table(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
