@@ -10,6 +10,8 @@ actuator A swept 0..1440..0 steps (on the clock, ``--scale``) three times: with 
 Besides the loop's lag it prints the load solve's own duration per call (ms), and the firmware
 driver's step (one poll of the twin: every substep's solve up to the clock's now).
 
+``idle``: the sleeper alone first, the machine's own noise under every figure.
+
 ``campaign``: the daemon's app (``build_services`` + ``create_app``, as ``cdmsense serve``,
 without the rig's tasks) in the loop, and one ``POST /api/campaigns`` of 50 depths x 20 repeats
 (1000 trials) through httpx's ASGI transport; lag while the request is served, and its wall
@@ -56,11 +58,15 @@ def _summary(values_ms: list[float]) -> dict[str, float]:
 
 @contextlib.asynccontextmanager
 async def loop_lag() -> AsyncIterator[list[float]]:
-    """A 1 ms sleeper on the running loop; yields the list its overshoots (ms) go into."""
+    """A 1 ms sleeper on the running loop; yields the list its overshoots (ms) go into.
+
+    On exit the sleeper finishes the sleep it is in (so a hold that ends with the work measured
+    is counted) and stops."""
     lags: list[float] = []
+    stopping = asyncio.Event()
 
     async def sleeper() -> None:
-        while True:
+        while not stopping.is_set():
             t0 = time.perf_counter()
             await asyncio.sleep(PERIOD_S)
             lags.append((time.perf_counter() - t0 - PERIOD_S) * 1e3)
@@ -69,9 +75,8 @@ async def loop_lag() -> AsyncIterator[list[float]]:
     try:
         yield lags
     finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
+        stopping.set()
+        await task
 
 
 def _timed(durations: list[float], fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -110,8 +115,8 @@ async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
         twin = build_pty_twin(Path(tmp) / "sim-rig.tty", params, clock)
         twin.open()
         world = twin.driver.firmware.world
-        kinematics = world._cdm  # noqa: SLF001 - the bench times the solve where it runs
-        kinematics._solve_loads = _timed(solve_ms, kinematics._solve_loads)  # type: ignore[method-assign]  # noqa: SLF001
+        kinematics = world._cdm  # the bench times the solve where it runs
+        kinematics._solve_loads = _timed(solve_ms, kinematics._solve_loads)  # type: ignore[method-assign]
         firmware = twin.driver.firmware
         firmware.poll = _timed(step_ms, firmware.poll)  # type: ignore[method-assign]
         twin_task = asyncio.create_task(twin.run(), name="bench-twin")
@@ -167,35 +172,35 @@ async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
                     results.append(await _one_campaign(client, body))
         finally:
             services.store.close()
-    lags = [lag for r in results for lag in r.pop("lags")]
-    return {"trials": results[0]["trials"], "posts": len(results), "lag": _summary(lags),
+    return {"trials": results[0]["trials"], "posts": len(results),
+            "lag": _summary([lag for r in results for lag in r["lags"]]),
             "post_ms": _summary([r["post_ms"] for r in results]),
-            "status_ms_during": _summary([s for r in results for s in r.pop("status_ms")])}
+            "status_lag": _summary([lag for r in results for lag in r["status_lags"]]),
+            "status_ms": _summary([ms for r in results for ms in r["status_ms"]]),
+            "queued_at_end": results[-1]["queued"]}
 
 
 async def _one_campaign(client: Any, body: dict[str, Any]) -> dict[str, Any]:
-    status_ms: list[float] = []
-    done = asyncio.Event()
-
-    async def status_poller() -> None:  # a dashboard asking meanwhile
-        while not done.is_set():
-            t0 = time.perf_counter()
-            (await client.get("/api/status")).raise_for_status()
-            status_ms.append((time.perf_counter() - t0) * 1e3)
-            await asyncio.sleep(0.005)
-
+    """One POST (lag while it is served), then five ``GET /api/status`` with the queue it left
+    (a dashboard polls that; lag while they are served)."""
     async with loop_lag() as lags:
-        poller = asyncio.create_task(status_poller())
         await asyncio.sleep(0.02)
         t0 = time.perf_counter()
         answer = await client.post("/api/campaigns", json=body,
                                    headers={"Authorization": f"Bearer {TOKEN}"})
         post_ms = (time.perf_counter() - t0) * 1e3
-        done.set()
-        await poller
     answer.raise_for_status()
+    status_ms: list[float] = []
+    async with loop_lag() as status_lags:
+        for _ in range(5):
+            await asyncio.sleep(0.01)
+            t0 = time.perf_counter()
+            status = await client.get("/api/status")
+            status_ms.append((time.perf_counter() - t0) * 1e3)
+    status.raise_for_status()
     return {"trials": len(answer.json()["trials"]), "post_ms": post_ms, "lags": list(lags),
-            "status_ms": status_ms}
+            "status_ms": status_ms, "status_lags": list(status_lags),
+            "queued": status.json()["queue"]["waiting"]}
 
 
 # --- output -----------------------------------------------------------------------------------
@@ -212,21 +217,33 @@ def _fmt(s: dict[str, float]) -> str:
 def print_table(result: dict[str, Any]) -> None:
     print(f"loop lag of a {PERIOD_S * 1e3:g} ms sleeper, p50 / p99 / max ms "
           f"(target p99 <= {LAG_P99_TARGET_MS:g}, max <= {LAG_MAX_TARGET_MS:g})")
+    idle = result["idle"]
+    print(f"idle ({idle['seconds']:g} s, the machine's noise)  lag {_fmt(idle['lag'])}")
     for name, case in result.get("twin", {}).items():
         print(f"twin, {name:<18}  lag {_fmt(case['lag'])}  {_verdict(case['lag'])}   "
               f"solve {_fmt(case['solve'])} (n {case['solve']['n']})   "
               f"poll {_fmt(case['poll'])}   sweeps {case['wall_s']:.1f} s")
     if "campaign" in result:
         c = result["campaign"]
-        print(f"campaign, {c['trials']} trials x{c['posts']}  lag {_fmt(c['lag'])}  "
-              f"{_verdict(c['lag'])}   POST {_fmt(c['post_ms'])}   /api/status meanwhile "
-              f"{_fmt(c['status_ms_during'])}")
+        print(f"campaign POST, {c['trials']} trials, x{c['posts']}  lag {_fmt(c['lag'])}  "
+              f"{_verdict(c['lag'])}   POST {_fmt(c['post_ms'])}")
+        print(f"GET /api/status, up to {c['queued_at_end']} queued  lag "
+              f"{_fmt(c['status_lag'])}  {_verdict(c['status_lag'])}   GET "
+              f"{_fmt(c['status_ms'])}")
+
+
+async def run_idle(args: argparse.Namespace) -> dict[str, Any]:
+    """The sleeper alone for ``--idle-s``: the machine's own noise (other processes, the
+    scheduler), the floor under every figure above."""
+    async with loop_lag() as lags:
+        await asyncio.sleep(args.idle_s)
+    return {"lag": _summary(lags), "seconds": args.idle_s}
 
 
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     parts: dict[str, Callable[[argparse.Namespace], Awaitable[dict[str, Any]]]] = {
-        "twin": run_twin, "campaign": run_campaign}
-    chosen = list(parts) if args.part == "all" else [args.part]
+        "idle": run_idle, "twin": run_twin, "campaign": run_campaign}
+    chosen = list(parts) if args.part == "all" else ["idle", args.part]
     return {name: await parts[name](args) for name in chosen}
 
 
@@ -241,6 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3,
                         help="1000-trial campaigns posted (default 3)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--idle-s", type=float, default=3.0,
+                        help="seconds of the sleeper alone first (default 3)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = parser.parse_args(argv)
     result = asyncio.run(run(args))

@@ -49,12 +49,12 @@ def router() -> APIRouter:
         refuse_on_replay(services)
         manager = services.trials
         try:
-            record = manager.submit_campaign(body or CampaignSpec())
+            # Off the loop: a 1000-trial campaign is expanded and written in worker threads.
+            return await manager.create_campaign(body or CampaignSpec())
         except EStopLatched as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
         except SlideRequired as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
-        return manager.campaign_status(record.id)
 
     # A POST like every other, so it takes the token like every other (the dashboard's cookie).
     @api.post("/plan", dependencies=[TokenDep],

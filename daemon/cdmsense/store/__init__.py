@@ -16,6 +16,7 @@ from cdmsense.store.records import (
     FLAG_FEW_SAMPLES,
     FLAG_NO_CAMERA,
     CampaignRecord,
+    TrialDraft,
     TrialRecord,
     TrialRow,
 )
@@ -39,6 +40,7 @@ __all__ = [
     "StoreError",
     "StoreFull",
     "StoreWriteError",
+    "TrialDraft",
     "TrialRecord",
     "TrialRow",
     "iter_csv",

@@ -21,7 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from cdmsense.store.errors import DuplicateRow, StoreError, StoreFull, StoreWriteError
-from cdmsense.store.records import JOINTS, CampaignRecord, EventRecord, TrialRecord, TrialRow
+from cdmsense.store.records import (
+    JOINTS,
+    CampaignRecord,
+    EventRecord,
+    TrialDraft,
+    TrialRecord,
+    TrialRow,
+)
 from cdmsense.store.schema import migrate
 
 DB_FILENAME = "cdmsense.sqlite3"
@@ -460,6 +467,58 @@ class Store:
         assert record is not None
         return record
 
+    def create_campaign_with_trials(self, spec: dict[str, Any], *, label: str,
+                                    trials: Sequence[TrialDraft]) -> tuple[int, list[int]]:
+        """A queued campaign and all its queued trials (in order, ``campaign_pos`` 0, 1, ...),
+        in one transaction: a crash or a failed write leaves none of it. The campaign's id and
+        its trials' ids.
+
+        The same rows and events as :meth:`create_campaign` and a :meth:`create_trial` per
+        trial, without reading each back (a 1000-trial campaign takes tens of ms, not a
+        second); safe to call from a worker thread.
+        """
+        notes = spec.get("notes")
+        now = time.time()
+        # JSON and event texts first: the lock (which the loop's own store calls wait for) is
+        # held only for the inserts themselves.
+        trial_values = [(pos, d.section, d.direction, d.label, d.total_rows, json.dumps(d.spec))
+                        for pos, d in enumerate(trials)]
+        details = [_state_detail("queued", d.label and f"“{d.label}”") for d in trials]
+        with self._tx("create campaign") as conn:
+            cur = conn.execute(
+                "INSERT INTO campaigns (state, label, spec_json, identity_json, created_at, "
+                "notes) VALUES ('queued', ?, ?, NULL, ?, ?)",
+                (label, json.dumps(spec), now, notes if isinstance(notes, str) else ""))
+            campaign_id = cur.lastrowid
+            assert campaign_id is not None
+            _insert_event(conn, EVENT_CREATED, _state_detail("queued", label and f"“{label}”"),
+                          campaign_id=campaign_id)
+            conn.executemany(
+                "INSERT INTO trials (campaign_id, campaign_pos, state, section, direction, "
+                "label, total_rows, spec_json, created_at) "
+                "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?, ?)",
+                [(campaign_id, *values, now) for values in trial_values])
+            trial_ids = [int(r[0]) for r in conn.execute(
+                "SELECT id FROM trials WHERE campaign_id = ? ORDER BY campaign_pos",
+                (campaign_id,))]
+            conn.executemany(
+                "INSERT INTO events (trial_id, campaign_id, t, kind, detail) "
+                "VALUES (?, ?, ?, ?, ?)",
+                [(trial_id, campaign_id, now, EVENT_CREATED, detail)
+                 for trial_id, detail in zip(trial_ids, details, strict=True)])
+        return campaign_id, trial_ids
+
+    def waiting_counts(self, *, except_id: int | None = None) -> tuple[int, int]:
+        """``(waiting, held)``: trials queued or paused before they started (the queue), and
+        the paused ones among them; ``except_id`` (the running trial) left out. One query:
+        ``/api/status`` asks often, and a 1000-trial queue is no reason to read every trial."""
+        sql = ("SELECT COUNT(*), COALESCE(SUM(state = 'paused'), 0) FROM trials "
+               "WHERE (state = 'queued' OR (state = 'paused' AND started_at IS NULL)) "
+               "AND id IS NOT ?")
+        with self._read() as conn:
+            waiting, held = conn.execute(sql, (except_id,)).fetchone()
+        return int(waiting), int(held)
+
     def campaign(self, campaign_id: int) -> CampaignRecord | None:
         with self._read() as conn:
             values = conn.execute(f"{_CAMPAIGN_SELECT} WHERE id = ?", (campaign_id,)).fetchone()
@@ -600,6 +659,11 @@ def read_rows(conn: sqlite3.Connection, trial_id: int, *, offset: int = 0,
 def read_trial(conn: sqlite3.Connection, trial_id: int) -> TrialRecord | None:
     values = conn.execute(f"{_TRIAL_SELECT} WHERE t.id = ?", (trial_id,)).fetchone()
     return None if values is None else _trial_from(values)
+
+
+def read_campaign(conn: sqlite3.Connection, campaign_id: int) -> CampaignRecord | None:
+    values = conn.execute(f"{_CAMPAIGN_SELECT} WHERE id = ?", (campaign_id,)).fetchone()
+    return None if values is None else _campaign_from(values)
 
 
 def read_campaign_trials(conn: sqlite3.Connection, campaign_id: int) -> list[TrialRecord]:

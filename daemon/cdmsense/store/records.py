@@ -112,3 +112,15 @@ class EventRecord:
     detail: str
     trial_id: int | None = None
     campaign_id: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TrialDraft:
+    """A trial about to be created (a campaign's, all written at once): its spec as JSON and
+    the columns taken from it."""
+
+    spec: dict[str, Any]
+    section: int
+    direction: str
+    label: str
+    total_rows: int

@@ -27,11 +27,12 @@ from typing_extensions import TypedDict
 from cdmsense.clock import Clock
 from cdmsense.estop import REASON_PREFIX, EStopLatch, LatchEvent
 from cdmsense.rig.estop_watch import EStopWatch
-from cdmsense.store.db import Store
+from cdmsense.store.db import Store, read_campaign, read_campaign_trials
 from cdmsense.store.errors import StoreError
 from cdmsense.store.records import CampaignRecord, TrialRecord, TrialRow
 from cdmsense.trials import campaign_policy
 from cdmsense.trials.archive import write_archive
+from cdmsense.trials.campaign_create import ExpandedCampaign, expand_campaign
 from cdmsense.trials.identity import Identity, campaign_identity
 from cdmsense.trials.ports import EventSink, GroundTruthSource, TrialRig
 from cdmsense.trials.runner import RunnerConfig, TrialControl, TrialRunner, UnrecordedEnd
@@ -123,6 +124,7 @@ class TrialManager:
         self._manual_in_flight = 0
         self._manual_commands: list[str] = []  # what holds the queue, for its waiting_for
         self._wake = asyncio.Event()
+        self._creations: set[asyncio.Task[CampaignRecord]] = set()  # campaigns being written
         self._active: TrialControl | None = None
         self._worker: asyncio.Task[None] | None = None
         self._ended: dict[int, asyncio.Event] = {}
@@ -142,6 +144,8 @@ class TrialManager:
 
     async def stop(self) -> None:
         """Interrupt the running trial (it returns its actuators to 0), then stop the queue."""
+        if self._creations:  # a campaign being written: let it land whole (tens of ms)
+            await asyncio.wait(set(self._creations), timeout=self.config.shutdown_timeout_s)
         worker, self._worker = self._worker, None
         if worker is None:
             return
@@ -565,10 +569,12 @@ class TrialManager:
                    if t.id != active and (t.state == TrialState.QUEUED or t.started_at is None)]
         runnable = [t for t in waiting if t.state == TrialState.QUEUED
                     and t.campaign_id not in paused_campaigns]
-        held = [t for t in waiting if t not in runnable]
+        # Positions by id: a 1000-trial campaign must not cost a million comparisons per call.
+        positions = {t.id: n for n, t in enumerate(runnable, start=1)}
+        held = [t for t in waiting if t.id not in positions]
         out: list[QueueEntry] = []
         for t in [*runnable, *held]:
-            position = runnable.index(t) + 1 if t in runnable else None
+            position = positions.get(t.id)
             why = waiting_for(t, position, paused_campaigns=paused_campaigns, active=active,
                               estop_latched=self.estop.engaged,
                               manual=self._manual_commands[0] if self._manual_commands
@@ -577,8 +583,11 @@ class TrialManager:
         return out
 
     def queue_counts(self) -> QueueCounts:
-        waiting = self.queue()
-        return {"waiting": len(waiting), "held": sum(1 for t in waiting if t.held)}
+        """How many trials :meth:`queue` lists, and how many of them are held, counted by the
+        store (``/api/status`` asks often; a big queue is no reason to read every trial)."""
+        active = self._active.trial_id if self._active is not None else None
+        waiting, held = self.store.waiting_counts(except_id=active)
+        return {"waiting": waiting, "held": held}
 
     def status(self) -> TrialView | None:
         """The running trial for ``/api/status`` (``None`` when idle)."""
@@ -591,22 +600,60 @@ class TrialManager:
     # --- campaigns ----------------------------------------------------------------------------
 
     def submit_campaign(self, spec: CampaignSpec) -> CampaignRecord:
-        """Queue a campaign: all its trials are created now, queued in order."""
+        """Queue a campaign: all its trials are created now, queued in order, in one
+        transaction (a failure leaves no part of it). Runs on the caller's thread: the daemon's
+        API uses :meth:`create_campaign`, which keeps the heavy part off the event loop."""
         self.estop.check("campaign start")
-        if spec.needs_slide:
+        expanded = expand_campaign(spec)
+        if expanded.needs_slide:
             self._check_slide(f"depths {spec.depths!r}")
-        campaign = self.store.create_campaign(spec.model_dump(mode="json"), label=spec.label)
-        for pos, trial_spec in enumerate(spec.trial_specs()):
-            record = self.store.create_trial(
-                trial_spec.model_dump(mode="json"), section=trial_spec.section,
-                direction=trial_spec.direction, label=trial_spec.label,
-                total_rows=trial_spec.total_rows, campaign_id=campaign.id, campaign_pos=pos)
-            self._publish_queued(record)
+        ids = self.store.create_campaign_with_trials(
+            expanded.spec_json, label=expanded.label, trials=expanded.drafts)
+        return self._campaign_queued(*ids)
+
+    async def create_campaign(self, spec: CampaignSpec) -> CampaignView:
+        """:meth:`submit_campaign` for the event loop, answering its :meth:`campaign_status`.
+
+        The expansion, the one write transaction and the view of every trial run in worker
+        threads (a 1000-trial campaign would otherwise hold the loop for half a second); the
+        checks, the announcements and the wake-up stay on the loop. Once the write has begun it
+        completes and is announced even if the caller is cancelled (a client gone away).
+        """
+        self.estop.check("campaign start")
+        expanded = await asyncio.to_thread(expand_campaign, spec)
+        if expanded.needs_slide:
+            self._check_slide(f"depths {spec.depths!r}")
+        self.estop.check("campaign start")  # it may have latched while the spec expanded
+        creation = asyncio.create_task(self._write_campaign(expanded),
+                                       name="trials-create-campaign")
+        self._creations.add(creation)
+        creation.add_done_callback(self._creations.discard)
+        record = await asyncio.shield(creation)
+        return await asyncio.to_thread(self._campaign_view_read, record.id,
+                                       self.runner.mean_step_s)
+
+    async def _write_campaign(self, expanded: ExpandedCampaign) -> CampaignRecord:
+        ids = await asyncio.to_thread(self.store.create_campaign_with_trials, expanded.spec_json,
+                                      label=expanded.label, trials=expanded.drafts)
+        return self._campaign_queued(*ids)
+
+    def _campaign_queued(self, campaign_id: int, trial_ids: list[int]) -> CampaignRecord:
+        """Announce a campaign just written (its trials queued), on the loop; a latch that
+        engaged while it was written holds it as the e-stop holds every queued campaign."""
         if self.hub is not None:
-            self.hub.publish("campaign.state", {"campaign_id": campaign.id, "state": "queued",
+            for trial_id in trial_ids:
+                self.hub.publish("trial.state", {
+                    "trial_id": trial_id, "state": TrialState.QUEUED.value, "reason": "",
+                    "event": "create", "campaign_id": campaign_id})
+            self.hub.publish("campaign.state", {"campaign_id": campaign_id, "state": "queued",
                                                 "reason": "", "event": "create"})
+        engagement = self.estop.engagement
+        if engagement is not None:
+            why = f"{REASON_PREFIX} ({engagement.describe()})"
+            self._campaign_transition(campaign_id, "pause",
+                                      f"held by the {why}: resume it to continue")
         self._wake.set()
-        return campaign
+        return self._campaign(campaign_id)
 
     def campaign(self, campaign_id: int) -> CampaignRecord:
         return self._campaign(campaign_id)
@@ -684,13 +731,29 @@ class TrialManager:
         return self._campaign(campaign_id)
 
     def campaign_status(self, campaign_id: int) -> CampaignView:
+        return self._campaign_view(campaign_id, self.runner.mean_step_s)
+
+    def _campaign_view(self, campaign_id: int, mean_step_s: float | None) -> CampaignView:
         record = self._campaign(campaign_id)
-        listed = self.store.trials(campaign_id=campaign_id)
-        counted = [t for t in listed if not stopped_by_estop(t)]  # each re-run in its place
-        return campaign_view(record, listed, counted, self.runner.mean_step_s)
+        return _view_of(record, self.store.trials(campaign_id=campaign_id), mean_step_s)
+
+    def _campaign_view_read(self, campaign_id: int, mean_step_s: float | None) -> CampaignView:
+        """:meth:`_campaign_view` in a worker thread, on a connection of its own: WAL lets it
+        read beside the store's, so the loop's own store calls never wait for it."""
+        with contextlib.closing(self.store.reader()) as conn:
+            record = read_campaign(conn, campaign_id)
+            if record is None:
+                raise UnknownCampaign(f"no campaign {campaign_id}")
+            return _view_of(record, read_campaign_trials(conn, campaign_id), mean_step_s)
 
     async def archive(self, campaign_id: int, out: Path) -> Path:
         """Write the campaign's zip archive to ``out`` (in a thread); returns its path."""
         self._campaign(campaign_id)
         return await asyncio.to_thread(write_archive, self.store, campaign_id, out,
                                        created_at=time.time())
+
+
+def _view_of(record: CampaignRecord, listed: list[TrialRecord],
+             mean_step_s: float | None) -> CampaignView:
+    counted = [t for t in listed if not stopped_by_estop(t)]  # each re-run in its place
+    return campaign_view(record, listed, counted, mean_step_s)
