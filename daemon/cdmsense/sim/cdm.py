@@ -77,6 +77,17 @@ class CdmKinematics:
         self._trial = TrialMechanics(params.distal_gain)
         self.contact_force_n = 0.0
         self._index_cumulatives()
+        # Where the load solve looks on the chain: fixed arc lengths, so placed once.
+        n, length = params.n_notches, params.notch_length_mm
+        self._hinge_arcs = np.append((np.arange(n, dtype=np.float64) + 0.5) * length,
+                                     params.cdm_length_mm)
+        self._contact_arcs = np.linspace(0.0, params.cdm_length_mm, 4 * n + 1)
+        self._hinge_table = _arc_table(self._hinge_arcs, length, params.cdm_length_mm, n)
+        self._hinge_contact_table = _arc_table(
+            np.concatenate((self._hinge_arcs, self._contact_arcs)), length,
+            params.cdm_length_mm, n)
+        self._contact_notch = np.minimum((self._contact_arcs / length).astype(np.int64),
+                                         n - 1).tolist()
 
     # --- state ------------------------------------------------------------------------------
 
@@ -127,18 +138,27 @@ class CdmKinematics:
         scale: distal notches, which bend more under the tendon, give more under a load too.
         The block pushes across the straight axis with whatever force keeps the body (radius
         9 mm) from passing into it (solved by a few Newton steps on the penetration).
+
+        Each iteration places the chain once and reads the hinges, the tip and the contact
+        candidates off it together (the arc lengths' places on the chain are fixed, so found
+        once): the same arithmetic as placing each set on its own, in a third of the numpy
+        calls, since this runs at every substep of a motion, on the daemon's event loop.
         """
         p, t = self._p, self._trial
+        n = p.n_notches
         compliance = self._weights * self._range_rad / (p.tendon_moment_nmm * t.stiffness_scale)
         tip_force = np.asarray(t.tip_load_n, dtype=np.float64)
+        table = self._hinge_contact_table if t.obstacle_mm else self._hinge_table
         theta = tendon.copy()
         # Warm start from the last solution: the drive moves a little between updates.
         contact = self.contact_force_n if t.obstacle_mm else 0.0
         for _ in range(40):
-            hinges, tip = self._hinges_and_tip(theta)
+            heading0, starts = _chain_starts(theta, p.notch_length_mm)
+            pts = _points_on(theta, heading0, starts, table)
+            hinges, tip = pts[:n], pts[n]
             moment = _moments(hinges, tip, tip_force)
             if t.obstacle_mm:
-                at, normal, penetration, arc = self._contact(theta, t.obstacle_mm)
+                at, normal, penetration, arc = self._contact(pts[n + 1:], t.obstacle_mm)
                 if penetration > 0 or contact > 0:
                     # Newton on the penetration: the body's compliance at the contact point.
                     rel = at[None, :] - hinges[: arc + 1]
@@ -155,25 +175,16 @@ class CdmKinematics:
         self.contact_force_n = contact
         return theta
 
-    def _hinges_and_tip(self, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
-        length = self._p.notch_length_mm
-        mids = (np.arange(self._p.n_notches, dtype=np.float64) + 0.5) * length
-        pts = _points_for(theta, length, np.append(mids, self._p.cdm_length_mm),
-                          self._p.cdm_length_mm)
-        return pts[:-1], pts[-1]
-
-    def _contact(self, theta: FloatArray, block: tuple[float, ...]
+    def _contact(self, pts: FloatArray, block: tuple[float, ...]
                  ) -> tuple[FloatArray, FloatArray, float, int]:
         """The body point deepest into the block, the push direction, the penetration
-        (negative when clear of it), its notch.
+        (negative when clear of it), its notch; ``pts`` are the body's points at
+        ``_contact_arcs`` (every quarter notch, base to tip).
 
         The block ``(x0, x1, y_wall)`` fills ``y >= y_wall`` (``y <= y_wall`` when negative)
         for ``x0 <= x <= x1``: a rigid obstacle beside the straight CDM; the body's surface
         (radius 9 mm) may not cross ``y_wall`` there.
         """
-        length = self._p.notch_length_mm
-        arcs = np.linspace(0.0, self._p.cdm_length_mm, 4 * self._p.n_notches + 1)
-        pts = _points_for(theta, length, arcs, self._p.cdm_length_mm)
         x0, x1, wall = (float(v) for v in block)
         side = 1.0 if wall > 0 else -1.0
         reach = side * pts[:, 1] + self._p.outer_diameter_mm / 2.0 - side * wall
@@ -181,8 +192,7 @@ class CdmKinematics:
         if not inside.any():
             return pts[-1], np.array([0.0, -side]), -1.0, self._p.n_notches - 1
         k = int(np.flatnonzero(inside)[np.argmax(reach[inside])])
-        arc = min(int(arcs[k] / length), self._p.n_notches - 1)
-        return pts[k], np.array([0.0, -side]), float(reach[k]), arc
+        return pts[k], np.array([0.0, -side]), float(reach[k]), self._contact_notch[k]
 
     def _index_cumulatives(self) -> None:
         # Cumulative bends (signed, positive part, negative part, and the squares of the parts
@@ -283,28 +293,53 @@ class CdmKinematics:
         return np.degrees(np.array(rad, dtype=np.float64))
 
 
-def _points_for(theta: FloatArray, length: float, arc_mm: FloatArray,
-                total_mm: float) -> FloatArray:
-    """Centreline points at ``arc_mm`` of a chain of circular-arc notches bent by ``theta``."""
-    n = len(theta)
-    # Start pose of each notch.
-    heading0 = np.concatenate(([0.0], np.cumsum(theta)[:-1]))
-    chord = _arc_chord(theta, length)
-    mid_heading = heading0 + theta / 2.0
-    starts = np.zeros((n + 1, 2), dtype=np.float64)
-    starts[1:, 0] = np.cumsum(chord * np.cos(mid_heading))
-    starts[1:, 1] = np.cumsum(chord * np.sin(mid_heading))
+@dataclass(frozen=True, slots=True)
+class _ArcTable:
+    """Where fixed arc lengths fall on the chain: notch index, fraction into it, and that
+    fraction's arc length (mm)."""
 
+    idx: npt.NDArray[np.int64]
+    frac: FloatArray
+    frac_mm: FloatArray
+
+
+def _arc_table(arc_mm: FloatArray, length: float, total_mm: float, n: int) -> _ArcTable:
     s = np.clip(np.asarray(arc_mm, dtype=np.float64), 0.0, total_mm)
     idx = np.minimum((s / length).astype(np.int64), n - 1)
     frac = (s - idx * length) / length
-    part = theta[idx] * frac
-    c = _arc_chord(part, frac * length)
-    h = heading0[idx] + part / 2.0
-    out = starts[idx].copy()
+    return _ArcTable(idx, frac, frac * length)
+
+
+def _chain_starts(theta: FloatArray, length: float) -> tuple[FloatArray, FloatArray]:
+    """Heading and position ``(n + 1, 2)`` at the start of each notch of a chain of
+    circular-arc notches bent by ``theta`` (the last row: the tip)."""
+    heading0 = np.concatenate(([0.0], np.cumsum(theta)[:-1]))
+    chord = _arc_chord(theta, length)
+    mid_heading = heading0 + theta / 2.0
+    starts = np.zeros((len(theta) + 1, 2), dtype=np.float64)
+    starts[1:, 0] = np.cumsum(chord * np.cos(mid_heading))
+    starts[1:, 1] = np.cumsum(chord * np.sin(mid_heading))
+    return heading0, starts
+
+
+def _points_on(theta: FloatArray, heading0: FloatArray, starts: FloatArray,
+               table: _ArcTable) -> FloatArray:
+    """Centreline points at the table's arc lengths, from :func:`_chain_starts`."""
+    part = theta[table.idx] * table.frac
+    c = _arc_chord(part, table.frac_mm)
+    h = heading0[table.idx] + part / 2.0
+    out = starts[table.idx]  # fancy indexing: a copy
     out[:, 0] += c * np.cos(h)
     out[:, 1] += c * np.sin(h)
     return out
+
+
+def _points_for(theta: FloatArray, length: float, arc_mm: FloatArray,
+                total_mm: float) -> FloatArray:
+    """Centreline points at ``arc_mm`` of a chain of circular-arc notches bent by ``theta``."""
+    heading0, starts = _chain_starts(theta, length)
+    return _points_on(theta, heading0, starts,
+                      _arc_table(arc_mm, length, total_mm, len(theta)))
 
 
 def _moments(hinges: FloatArray, at: FloatArray, force: FloatArray,
