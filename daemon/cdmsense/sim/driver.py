@@ -4,12 +4,21 @@ A transport hands host bytes to :meth:`FirmwareDriver.feed` (from a reader callb
 ``write``) and gives :meth:`FirmwareDriver.run` a sink for the firmware's output. The driver
 sleeps on the :class:`~cdmsense.clock.Clock` until the firmware's next deadline or until input
 arrives, whichever is first, so a sped-up clock runs the whole twin sped up.
+
+With ``step_in_thread`` each step (the firmware acting on the bytes that arrived, then running
+its world up to the clock's now) runs in one worker thread of the driver's own, one step at a
+time, and its output goes to the sink back on the loop: a twin with external loads solves them
+at every substep of a motion (``sim/cdm.py``), tens of milliseconds a step, which must not hold
+the daemon's event loop. The steps are the same calls in the same order either way, so the twin
+says the same things; only the loop is free meanwhile.
 """
 
 from __future__ import annotations
 
 import asyncio
+import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from cdmsense.clock import Clock
@@ -25,12 +34,16 @@ class FirmwareDriver:
     """Owns the firmware's schedule; one :meth:`run` at a time."""
 
     def __init__(self, firmware: TwinFirmware, clock: Clock,
-                 rx_buffer_bytes: int = RX_BUFFER_BYTES) -> None:
+                 rx_buffer_bytes: int = RX_BUFFER_BYTES, *, step_in_thread: bool = False) -> None:
         self.firmware = firmware
         self.clock = clock
+        self.step_in_thread = step_in_thread
         self._inbox = bytearray()
         self._rx_limit = rx_buffer_bytes
         self._wake = asyncio.Event()
+        # Held by each step, and by whoever else touches the firmware from the loop (a reset):
+        # with ``step_in_thread`` a step may be under way in the worker meanwhile.
+        self._firmware_lock = threading.Lock()
         self.rx_dropped_bytes = 0
 
     def feed(self, data: bytes) -> None:
@@ -42,24 +55,43 @@ class FirmwareDriver:
         self._inbox += data
         self._wake.set()
 
+    def reset_firmware(self) -> None:
+        """Reboot the firmware (between steps: it waits for one under way in the worker)."""
+        with self._firmware_lock:
+            self.firmware.reset()
+
     async def run(self, sink: Sink) -> None:
         """Run the firmware forever, sending its output to ``sink``; stops on cancellation."""
-        while True:
-            self._step(sink)
-            delay = self.firmware.next_deadline() - self.clock.now()
-            if delay > 0 and not self._inbox:
-                await self._wait(delay)
-            else:  # behind schedule (a fast clock): still let the rest of the loop run
-                await asyncio.sleep(0)
+        executor = (ThreadPoolExecutor(1, thread_name_prefix="twin-firmware")
+                    if self.step_in_thread else None)
+        loop = asyncio.get_running_loop()
+        try:
+            while True:
+                data = bytes(self._inbox)
+                self._inbox.clear()
+                if executor is None:
+                    out = self._step(data)
+                else:
+                    out = await loop.run_in_executor(executor, self._step, data)
+                if out:
+                    sink(out)
+                delay = self.firmware.next_deadline() - self.clock.now()
+                if delay > 0 and not self._inbox:
+                    await self._wait(delay)
+                else:  # behind schedule (a fast clock): still let the rest of the loop run
+                    await asyncio.sleep(0)
+        finally:
+            if executor is not None:
+                # A step still under way finishes first (milliseconds): nothing touches the
+                # twin from the worker once run has returned.
+                executor.shutdown(wait=True, cancel_futures=True)
 
-    def _step(self, sink: Sink) -> None:
-        if self._inbox:
-            data = bytes(self._inbox)
-            self._inbox.clear()
-            self.firmware.receive(data)
-        out = self.firmware.poll()
-        if out:
-            sink(out)
+    def _step(self, data: bytes) -> bytes:
+        """The firmware acts on ``data``, then runs up to the clock's now; its output."""
+        with self._firmware_lock:
+            if data:
+                self.firmware.receive(data)
+            return self.firmware.poll()
 
     async def _wait(self, delay_s: float) -> None:
         self._wake.clear()

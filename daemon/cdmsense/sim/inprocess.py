@@ -126,7 +126,7 @@ class InProcessPortOpener:
         if self._port is not None:
             self._port._shut("replaced by a newer port")
         if self.reset_on_open:
-            self.driver.firmware.reset()
+            self.driver.reset_firmware()
         self._port = InProcessPort(self, self._closed_error, self._tx_limit)
         self.opens += 1
         self.driver.feed(b"")  # wake the driver so the boot output goes out now
@@ -147,11 +147,11 @@ class InProcessPortOpener:
         """Plug the cable back in (the firmware reboots if ``reset_on_replug``)."""
         self._plugged = True
         if self.reset_on_replug:
-            self.driver.firmware.reset()
+            self.driver.reset_firmware()
 
     def reset_firmware(self) -> None:
         """Press the reset button."""
-        self.driver.firmware.reset()
+        self.driver.reset_firmware()
         self.driver.feed(b"")
 
     def _deliver(self, data: bytes) -> None:

@@ -88,14 +88,14 @@ class PtyTwin:
         if self._master is not None:
             self._close_pty(remove_link=False)
         if self.reset_on_replug:
-            self.driver.firmware.reset()
+            self.driver.reset_firmware()
         path = self._open_pty()
         self._attach()
         return path
 
     def reset_firmware(self) -> None:
         """Press the reset button: the firmware reboots and says HELLO."""
-        self.driver.firmware.reset()
+        self.driver.reset_firmware()
         self.driver.feed(b"")  # wake the driver so the boot output goes out now
 
     # --- internals ----------------------------------------------------------------------------

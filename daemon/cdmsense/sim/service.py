@@ -32,10 +32,13 @@ def build_pty_twin(
     reset_on_replug: bool = True,
     announce: Callable[[str], None] | None = None,
 ) -> PtyTwin:
-    """World, firmware and driver on ``clock``, behind a :class:`PtyTwin` (pty not yet open)."""
+    """World, firmware and driver on ``clock``, behind a :class:`PtyTwin` (pty not yet open).
+
+    A twin with external loads (``--obstacle``, a tip load) steps in a worker thread: its load
+    solve must not hold the event loop it shares with the daemon (``FirmwareDriver``)."""
     world = TwinWorld(params, clock)
     firmware = TwinFirmware(world, clock, params)
-    driver = FirmwareDriver(firmware, clock)
+    driver = FirmwareDriver(firmware, clock, step_in_thread=params.has_loads)
     on_new = None
     if announce is not None:
         say = announce
