@@ -648,7 +648,8 @@ class TrialManager:
             self.hub.publish("campaign.state", {"campaign_id": campaign_id, "state": "queued",
                                                 "reason": "", "event": "create"})
         engagement = self.estop.engagement
-        if engagement is not None:
+        # The latch's own hold (_on_estop) may have found the campaign already: pause it once.
+        if engagement is not None and self._campaign(campaign_id).state == TrialState.QUEUED:
             why = f"{REASON_PREFIX} ({engagement.describe()})"
             self._campaign_transition(campaign_id, "pause",
                                       f"held by the {why}: resume it to continue")
