@@ -58,7 +58,9 @@ async def test_the_answer_is_the_campaign_as_stored(tmp_path: Path) -> None:
         view = await b.manager.create_campaign(BIG)
         stored = b.manager.campaign_status(view.id)
         assert view.label == "big" and view.spec == BIG.model_dump(mode="json")
-        assert len(view.trials) == 1000 and view.progress == stored.progress
+        assert len(view.trials) == 1000  # (the first may have started since: its rows move)
+        assert (view.progress.trials_total, view.progress.total) == (
+            stored.progress.trials_total, stored.progress.total)
         assert [t.id for t in view.trials] == [t.id for t in stored.trials]
         assert [t.label for t in view.trials[:3]] == ["big d10 r1", "big d11 r1", "big d12 r1"]
         trials = b.store.trials(campaign_id=view.id)

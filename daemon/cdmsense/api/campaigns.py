@@ -76,13 +76,15 @@ def router() -> APIRouter:
         manager = services.trials
         found = manager.store.campaigns(states=states, label=label, tag=tag,
                                         newest_first=order == "newest")
-        return [campaign_summary(manager.campaign_status(c.id)) for c in found]
+        # Each campaign's trials are read in a worker thread: big campaigns, a polled list.
+        views = await manager.fetch_campaign_statuses([c.id for c in found])
+        return [campaign_summary(view) for view in views]
 
     @api.get("/{campaign_id}")
     async def get(campaign_id: CampaignId, services: ServicesDep) -> CampaignView:
         """State, reason, progress (trials and rows), ETA, and each trial's state."""
         try:
-            return services.trials.campaign_status(campaign_id)
+            return await services.trials.fetch_campaign_status(campaign_id)
         except UnknownCampaign as exc:
             raise _error(exc) from exc
 

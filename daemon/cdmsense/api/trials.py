@@ -109,7 +109,7 @@ def router() -> APIRouter:
         found = manager.store.trials(
             states=states, section=section, label=label, tag=tag, campaign_id=campaign_id,
             newest_first=order == "newest", offset=offset, limit=limit)
-        return [manager.trial_status(t.id) for t in found]
+        return manager.trial_statuses(found)  # the queue read once, not once a trial
 
     @api.get("/{trial_id}")
     async def get(trial_id: TrialId, services: ServicesDep) -> TrialView:

@@ -536,16 +536,19 @@ class TrialManager:
 
     def trial_status(self, trial_id: int) -> TrialView:
         """A trial's status; a waiting one also says where it stands in the queue and why."""
-        record = self._trial(trial_id)
-        place = None
-        if record.state in (TrialState.QUEUED, TrialState.PAUSED):
-            entry = next((q for q in self.queue() if q.id == trial_id), None)
-            if entry is not None:
-                place = QueuePlace(position=entry.position, held=entry.held,
-                                   waiting_for=entry.waiting_for,
-                                   running=None if self._active is None
-                                   else self._active.trial_id)
-        return trial_view(record, self._live(record), place)
+        return self.trial_statuses([self._trial(trial_id)])[0]
+
+    def trial_statuses(self, records: list[TrialRecord]) -> list[TrialView]:
+        """:meth:`trial_status` of each of ``records``, the queue read once for all of them
+        (``GET /api/trials`` with a 1000-trial campaign queued: once, not once a trial)."""
+        waiting = [r for r in records if r.state in (TrialState.QUEUED, TrialState.PAUSED)]
+        running = None if self._active is None else self._active.trial_id
+        places = {q.id: QueuePlace(position=q.position, held=q.held,
+                                   waiting_for=q.waiting_for, running=running)
+                  for q in (self.queue() if waiting else [])}
+        return [trial_view(r, self._live(r), places.get(r.id)
+                           if r.state in (TrialState.QUEUED, TrialState.PAUSED) else None)
+                for r in records]
 
     def _live(self, record: TrialRecord) -> LiveFacts:
         """What the manager knows of a trial beyond its record."""
@@ -737,6 +740,21 @@ class TrialManager:
     def _campaign_view(self, campaign_id: int, mean_step_s: float | None) -> CampaignView:
         record = self._campaign(campaign_id)
         return _view_of(record, self.store.trials(campaign_id=campaign_id), mean_step_s)
+
+    async def fetch_campaign_status(self, campaign_id: int) -> CampaignView:
+        """:meth:`campaign_status` built in a worker thread on a connection of its own (a
+        1000-trial campaign's view is tens of ms of reading; the dashboard polls it)."""
+        return await asyncio.to_thread(self._campaign_view_read, campaign_id,
+                                       self.runner.mean_step_s)
+
+    async def fetch_campaign_statuses(self, campaign_ids: list[int]) -> list[CampaignView]:
+        """:meth:`fetch_campaign_status` of each campaign, in one worker thread."""
+        mean_step_s = self.runner.mean_step_s
+
+        def read_all() -> list[CampaignView]:
+            return [self._campaign_view_read(i, mean_step_s) for i in campaign_ids]
+
+        return await asyncio.to_thread(read_all)
 
     def _campaign_view_read(self, campaign_id: int, mean_step_s: float | None) -> CampaignView:
         """:meth:`_campaign_view` in a worker thread, on a connection of its own: WAL lets it
