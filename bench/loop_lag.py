@@ -15,7 +15,8 @@ driver's step (one poll of the twin: every substep's solve up to the clock's now
 ``campaign``: the daemon's app (``build_services`` + ``create_app``, as ``cdmsense serve``,
 without the rig's tasks) in the loop, and one ``POST /api/campaigns`` of 50 depths x 20 repeats
 (1000 trials) through httpx's ASGI transport; lag while the request is served, and its wall
-time.
+time; then, with 1000 trials queued, what the dashboard reads (the campaign, the campaign list,
+the queue, the trial list), and ``GET /api/status`` with up to 1000 x ``--repeats`` queued.
 
     .venv/bin/python bench/loop_lag.py                    # both parts, a table
     .venv/bin/python bench/loop_lag.py --part twin --json
@@ -168,8 +169,10 @@ async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
         try:
             async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
                                          base_url="http://127.0.0.1", timeout=60) as client:
-                for _ in range(args.repeats):
+                for n in range(args.repeats):
                     results.append(await _one_campaign(client, body))
+                    if n == 0:
+                        reads = await _reads(client, results[0]["id"])
         finally:
             services.store.close()
     return {"trials": results[0]["trials"], "posts": len(results),
@@ -177,7 +180,24 @@ async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
             "post_ms": _summary([r["post_ms"] for r in results]),
             "status_lag": _summary([lag for r in results for lag in r["status_lags"]]),
             "status_ms": _summary([ms for r in results for ms in r["status_ms"]]),
-            "queued_at_end": results[-1]["queued"]}
+            "queued_at_end": results[-1]["queued"], "reads_with_1000_queued": reads}
+
+
+READS = ("/api/campaigns/{id}", "/api/campaigns", "/api/trials/queue", "/api/trials")
+
+
+async def _reads(client: Any, campaign_id: int) -> dict[str, dict[str, float]]:
+    """What a dashboard reads with the campaign queued: each GET once, the lag while served
+    (max, ms) and its wall time (ms)."""
+    out: dict[str, dict[str, float]] = {}
+    for url in READS:
+        async with loop_lag() as lags:
+            await asyncio.sleep(0.02)
+            t0 = time.perf_counter()
+            (await client.get(url.format(id=campaign_id), timeout=600)).raise_for_status()
+            wall_ms = (time.perf_counter() - t0) * 1e3
+        out[url] = {"lag_max_ms": max(lags, default=float("nan")), "get_ms": wall_ms}
+    return out
 
 
 async def _one_campaign(client: Any, body: dict[str, Any]) -> dict[str, Any]:
@@ -198,7 +218,8 @@ async def _one_campaign(client: Any, body: dict[str, Any]) -> dict[str, Any]:
             status = await client.get("/api/status")
             status_ms.append((time.perf_counter() - t0) * 1e3)
     status.raise_for_status()
-    return {"trials": len(answer.json()["trials"]), "post_ms": post_ms, "lags": list(lags),
+    return {"id": answer.json()["id"], "trials": len(answer.json()["trials"]),
+            "post_ms": post_ms, "lags": list(lags),
             "status_ms": status_ms, "status_lags": list(status_lags),
             "queued": status.json()["queue"]["waiting"]}
 
@@ -230,6 +251,10 @@ def print_table(result: dict[str, Any]) -> None:
         print(f"GET /api/status, up to {c['queued_at_end']} queued  lag "
               f"{_fmt(c['status_lag'])}  {_verdict(c['status_lag'])}   GET "
               f"{_fmt(c['status_ms'])}")
+        for url, read in c["reads_with_1000_queued"].items():
+            ok = "PASS" if read["lag_max_ms"] <= LAG_MAX_TARGET_MS else "FAIL"
+            print(f"GET {url:<22} 1000 queued  lag max {read['lag_max_ms']:.2f}  {ok}   GET "
+                  f"{read['get_ms']:.2f}")
 
 
 async def run_idle(args: argparse.Namespace) -> dict[str, Any]:
