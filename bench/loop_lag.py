@@ -7,16 +7,19 @@ the time something else held the loop. Two workloads, each measured the way the 
 builds it, realistic profile), the daemon's rig link opening it with pyserial-asyncio, and
 actuator A swept 0..1440..0 steps (on the clock, ``--scale``) three times: with no load, with
 ``--obstacle 40,80,12`` (the body pushes into a block: S-shapes), and with a 0.5 N tip load.
-Besides the loop's lag it prints the load solve's own duration per call (ms), and the firmware
-driver's step (one poll of the twin: every substep's solve up to the clock's now).
+Besides the loop's lag it prints the load solve's own duration per call (ms), the firmware
+driver's step (one poll of the twin: every substep's solve up to the clock's now), and the CPU
+time the loop's own thread spent in each poll (0 when the poll ran in the driver's worker):
+the one figure here that a loaded machine does not inflate.
 
 ``idle``: the sleeper alone first, the machine's own noise under every figure.
 
 ``campaign``: the daemon's app (``build_services`` + ``create_app``, as ``cdmsense serve``,
 without the rig's tasks) in the loop, and one ``POST /api/campaigns`` of 50 depths x 20 repeats
 (1000 trials) through httpx's ASGI transport; lag while the request is served, and its wall
-time; then, with 1000 trials queued, what the dashboard reads (the campaign, the campaign list,
-the queue, the trial list), and ``GET /api/status`` with up to 1000 x ``--repeats`` queued.
+time, and ``GET /api/status`` with up to 1000 x ``--repeats`` queued; then, on a fresh data
+directory with 50 x ``--reads-repeats`` trials queued, what the dashboard reads (the campaign,
+the campaign list, the queue, the trial list).
 
     .venv/bin/python bench/loop_lag.py                    # both parts, a table
     .venv/bin/python bench/loop_lag.py --part twin --json
@@ -34,6 +37,7 @@ import functools
 import json
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
@@ -80,14 +84,21 @@ async def loop_lag() -> AsyncIterator[list[float]]:
         await task
 
 
-def _timed(durations: list[float], fn: Callable[..., Any]) -> Callable[..., Any]:
+def _timed(durations: list[float], fn: Callable[..., Any],
+           loop_cpu: list[float] | None = None) -> Callable[..., Any]:
+    """``fn`` timed (wall ms into ``durations``); with ``loop_cpu``, also the CPU time (ms) the
+    loop's own thread spent in it (0 when it ran in another thread): unlike the lag, a figure
+    other processes on the machine cannot inflate."""
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return fn(*args, **kwargs)
         finally:
             durations.append((time.perf_counter() - t0) * 1e3)
+            if loop_cpu is not None:
+                on_loop = threading.current_thread() is threading.main_thread()
+                loop_cpu.append((time.thread_time() - c0) * 1e3 if on_loop else 0.0)
     return wrapper
 
 
@@ -112,6 +123,7 @@ async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
     clock = MonotonicClock(scale=scale)
     solve_ms: list[float] = []
     step_ms: list[float] = []
+    loop_cpu_ms: list[float] = []
     with tempfile.TemporaryDirectory(prefix="cdmsense-bench-lag-") as tmp:
         twin = build_pty_twin(Path(tmp) / "sim-rig.tty", params, clock)
         twin.open()
@@ -119,7 +131,7 @@ async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
         kinematics = world._cdm  # the bench times the solve where it runs
         kinematics._solve_loads = _timed(solve_ms, kinematics._solve_loads)  # type: ignore[method-assign]
         firmware = twin.driver.firmware
-        firmware.poll = _timed(step_ms, firmware.poll)  # type: ignore[method-assign]
+        firmware.poll = _timed(step_ms, firmware.poll, loop_cpu_ms)  # type: ignore[method-assign]
         twin_task = asyncio.create_task(twin.run(), name="bench-twin")
         link = RigLink(SerialPortOpener(str(twin.link)), LinkTiming())
         link_task = asyncio.create_task(link.run(), name="bench-link")
@@ -127,6 +139,7 @@ async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
             await link.wait_connected(10)
             solve_ms.clear()
             step_ms.clear()
+            loop_cpu_ms.clear()
             t0 = time.perf_counter()
             async with loop_lag() as lags:
                 for _ in range(sweeps):
@@ -140,7 +153,8 @@ async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
     return {"lag": _summary(lags), "solve": _summary(solve_ms), "poll": _summary(step_ms),
-            "wall_s": wall_s, "contact_force_n_end": tip_force}
+            "poll_loop_cpu": _summary(loop_cpu_ms), "wall_s": wall_s,
+            "contact_force_n_end": tip_force}
 
 
 async def run_twin(args: argparse.Namespace) -> dict[str, Any]:
@@ -150,7 +164,9 @@ async def run_twin(args: argparse.Namespace) -> dict[str, Any]:
 
 # --- the campaign -----------------------------------------------------------------------------
 
-async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
+@contextlib.asynccontextmanager
+async def daemon_app() -> AsyncIterator[Any]:
+    """The daemon's app on a fresh data directory, and an httpx client on it."""
     import httpx
     from pydantic import SecretStr
 
@@ -158,9 +174,6 @@ async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
     from cdmsense.compose import build_services
     from cdmsense.config import Settings
 
-    body = {"label": "loop-lag bench", "depths": [10.0 + i for i in range(50)],
-            "repeats": 20}
-    results: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="cdmsense-bench-campaign-") as tmp:
         settings = Settings(data_dir=Path(tmp), token=SecretStr(TOKEN), rig="sim",
                             camera="none", web_dir=Path(tmp) / "web")
@@ -168,19 +181,38 @@ async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
         app = create_app(settings, services)
         try:
             async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app),
-                                         base_url="http://127.0.0.1", timeout=60) as client:
-                for n in range(args.repeats):
-                    results.append(await _one_campaign(client, body))
-                    if n == 0:
-                        reads = await _reads(client, results[0]["id"])
+                                         base_url="http://127.0.0.1", timeout=600) as client:
+                yield client
         finally:
             services.store.close()
-    return {"trials": results[0]["trials"], "posts": len(results),
-            "lag": _summary([lag for r in results for lag in r["lags"]]),
-            "post_ms": _summary([r["post_ms"] for r in results]),
-            "status_lag": _summary([lag for r in results for lag in r["status_lags"]]),
-            "status_ms": _summary([ms for r in results for ms in r["status_ms"]]),
-            "queued_at_end": results[-1]["queued"], "reads_with_1000_queued": reads}
+
+
+def _campaign_body(repeats: int) -> dict[str, Any]:
+    return {"label": "loop-lag bench", "depths": [10.0 + i for i in range(50)],
+            "repeats": repeats}
+
+
+async def run_campaign(args: argparse.Namespace) -> dict[str, Any]:
+    results: list[dict[str, Any]] = []
+    async with daemon_app() as client:
+        for _ in range(args.repeats):
+            results.append(await _one_campaign(client, _campaign_body(20)))
+    out: dict[str, Any] = {
+        "trials": results[0]["trials"], "posts": len(results),
+        "lag": _summary([lag for r in results for lag in r["lags"]]),
+        "post_ms": _summary([r["post_ms"] for r in results]),
+        "status_lag": _summary([lag for r in results for lag in r["status_lags"]]),
+        "status_ms": _summary([ms for r in results for ms in r["status_ms"]]),
+        "queued_at_end": results[-1]["queued"], "reads": {}, "reads_queued": 0}
+    if args.reads_repeats:
+        async with daemon_app() as client:
+            created = await client.post("/api/campaigns",
+                                        json=_campaign_body(args.reads_repeats),
+                                        headers={"Authorization": f"Bearer {TOKEN}"})
+            created.raise_for_status()
+            out["reads"] = await _reads(client, created.json()["id"])
+            out["reads_queued"] = len(created.json()["trials"])
+    return out
 
 
 READS = ("/api/campaigns/{id}", "/api/campaigns", "/api/trials/queue", "/api/trials")
@@ -243,7 +275,8 @@ def print_table(result: dict[str, Any]) -> None:
     for name, case in result.get("twin", {}).items():
         print(f"twin, {name:<18}  lag {_fmt(case['lag'])}  {_verdict(case['lag'])}   "
               f"solve {_fmt(case['solve'])} (n {case['solve']['n']})   "
-              f"poll {_fmt(case['poll'])}   sweeps {case['wall_s']:.1f} s")
+              f"poll {_fmt(case['poll'])}   loop CPU in poll {_fmt(case['poll_loop_cpu'])}   "
+              f"sweeps {case['wall_s']:.1f} s")
     if "campaign" in result:
         c = result["campaign"]
         print(f"campaign POST, {c['trials']} trials, x{c['posts']}  lag {_fmt(c['lag'])}  "
@@ -251,10 +284,10 @@ def print_table(result: dict[str, Any]) -> None:
         print(f"GET /api/status, up to {c['queued_at_end']} queued  lag "
               f"{_fmt(c['status_lag'])}  {_verdict(c['status_lag'])}   GET "
               f"{_fmt(c['status_ms'])}")
-        for url, read in c["reads_with_1000_queued"].items():
+        for url, read in c["reads"].items():
             ok = "PASS" if read["lag_max_ms"] <= LAG_MAX_TARGET_MS else "FAIL"
-            print(f"GET {url:<22} 1000 queued  lag max {read['lag_max_ms']:.2f}  {ok}   GET "
-                  f"{read['get_ms']:.2f}")
+            print(f"GET {url:<22} {c['reads_queued']} queued  lag max "
+                  f"{read['lag_max_ms']:.2f}  {ok}   GET {read['get_ms']:.2f}")
 
 
 async def run_idle(args: argparse.Namespace) -> dict[str, Any]:
@@ -282,6 +315,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="A 0..1440..0 sweeps per twin case (default 1: 7.2 s at x1)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="1000-trial campaigns posted (default 3)")
+    parser.add_argument("--reads-repeats", type=int, default=20, choices=range(0, 21),
+                        metavar="R", help="the dashboard's reads with a campaign of 50 depths "
+                        "x R repeats queued (default 20: 1000 trials; 0: skip them)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--idle-s", type=float, default=3.0,
                         help="seconds of the sleeper alone first (default 3)")
