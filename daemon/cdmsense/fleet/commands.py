@@ -185,10 +185,10 @@ class CommandHandler:
         if self.manager is None:
             return error_reply(503, NO_TRIALS)
         try:
-            record = self.manager.submit_campaign(spec)
+            view = await self.manager.create_campaign(spec)  # off the loop, as the REST route
         except EStopLatched as exc:
             return error_reply(409, str(exc))
-        return ok_reply(self.manager.campaign_status(record.id), 201)
+        return ok_reply(view, 201)
 
     def _trial_control(self, name: str) -> Callable[[bytes], Awaitable[Reply]]:
         async def act(payload: bytes) -> Reply:
