@@ -14,6 +14,9 @@ the one figure here that a loaded machine does not inflate.
 
 ``idle``: the sleeper alone first, the machine's own noise under every figure.
 
+``solve``: the load solve alone, no loop: a twin world on a manual clock swept the same way, the
+CPU time of each solve and of each 10 ms advance (with the obstacle, with the tip load).
+
 ``campaign``: the daemon's app (``build_services`` + ``create_app``, as ``cdmsense serve``,
 without the rig's tasks) in the loop, and one ``POST /api/campaigns`` of 50 depths x 20 repeats
 (1000 trials) through httpx's ASGI transport; lag while the request is served, and its wall
@@ -157,6 +160,47 @@ async def twin_case(overrides: dict[str, Any], scale: float, seed: int,
             "contact_force_n_end": tip_force}
 
 
+async def run_solve(args: argparse.Namespace) -> dict[str, Any]:
+    """The load solve alone, off any loop: a twin world on a manual clock, actuator A swept
+    0..1440..0 in 10 ms advances; each solve's CPU time (ms) and each advance's."""
+    from cdmsense.clock import ManualClock
+    from cdmsense.sim.params import TwinParams
+    from cdmsense.sim.world import TwinWorld
+
+    out: dict[str, Any] = {}
+    for name, overrides in CASES.items():
+        if not overrides:
+            continue
+        params = TwinParams.profile("realistic", args.seed, **overrides)
+        clock = ManualClock()
+        world = TwinWorld(params, clock)
+        solve_ms: list[float] = []
+        advance_ms: list[float] = []
+        kinematics = world._cdm  # the bench times the solve where it runs
+        kinematics._solve_loads = _timed_cpu(solve_ms, kinematics._solve_loads)  # type: ignore[method-assign]
+        t = 0.0
+        for target in (params.max_steps, 0):
+            world.move_actuator("A", target)
+            while world.moving:
+                t += 0.01
+                c0 = time.thread_time()
+                world.advance_to(t)
+                advance_ms.append((time.thread_time() - c0) * 1e3)
+        out[name] = {"solve_cpu": _summary(solve_ms), "advance_10ms_cpu": _summary(advance_ms)}
+    return out
+
+
+def _timed_cpu(durations: list[float], fn: Callable[..., Any]) -> Callable[..., Any]:
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        c0 = time.thread_time()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            durations.append((time.thread_time() - c0) * 1e3)
+    return wrapper
+
+
 async def run_twin(args: argparse.Namespace) -> dict[str, Any]:
     return {name: await twin_case(overrides, args.scale, args.seed, args.sweeps)
             for name, overrides in CASES.items()}
@@ -272,6 +316,9 @@ def print_table(result: dict[str, Any]) -> None:
           f"(target p99 <= {LAG_P99_TARGET_MS:g}, max <= {LAG_MAX_TARGET_MS:g})")
     idle = result["idle"]
     print(f"idle ({idle['seconds']:g} s, the machine's noise)  lag {_fmt(idle['lag'])}")
+    for name, case in result.get("solve", {}).items():
+        print(f"solve alone, {name:<18}  CPU per solve {_fmt(case['solve_cpu'])} "
+              f"(n {case['solve_cpu']['n']})   per 10 ms advance {_fmt(case['advance_10ms_cpu'])}")
     for name, case in result.get("twin", {}).items():
         print(f"twin, {name:<18}  lag {_fmt(case['lag'])}  {_verdict(case['lag'])}   "
               f"solve {_fmt(case['solve'])} (n {case['solve']['n']})   "
@@ -300,7 +347,7 @@ async def run_idle(args: argparse.Namespace) -> dict[str, Any]:
 
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     parts: dict[str, Callable[[argparse.Namespace], Awaitable[dict[str, Any]]]] = {
-        "idle": run_idle, "twin": run_twin, "campaign": run_campaign}
+        "idle": run_idle, "solve": run_solve, "twin": run_twin, "campaign": run_campaign}
     chosen = list(parts) if args.part == "all" else ["idle", args.part]
     return {name: await parts[name](args) for name in chosen}
 
@@ -308,7 +355,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["all", "twin", "campaign"], default="all")
+    parser.add_argument("--part", choices=["all", "solve", "twin", "campaign"], default="all")
     parser.add_argument("--scale", type=float, default=1.0,
                         help="twin clock speed-up (default 1, the daemon's default)")
     parser.add_argument("--sweeps", type=int, default=1,
