@@ -49,12 +49,12 @@ def router() -> APIRouter:
         refuse_on_replay(services)
         manager = services.trials
         try:
-            record = manager.submit_campaign(body or CampaignSpec())
+            # Off the loop: a 1000-trial campaign is expanded and written in worker threads.
+            return await manager.create_campaign(body or CampaignSpec())
         except EStopLatched as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
         except SlideRequired as exc:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
-        return manager.campaign_status(record.id)
 
     # A POST like every other, so it takes the token like every other (the dashboard's cookie).
     @api.post("/plan", dependencies=[TokenDep],
@@ -76,13 +76,15 @@ def router() -> APIRouter:
         manager = services.trials
         found = manager.store.campaigns(states=states, label=label, tag=tag,
                                         newest_first=order == "newest")
-        return [campaign_summary(manager.campaign_status(c.id)) for c in found]
+        # Each campaign's trials are read in a worker thread: big campaigns, a polled list.
+        views = await manager.fetch_campaign_statuses([c.id for c in found])
+        return [campaign_summary(view) for view in views]
 
     @api.get("/{campaign_id}")
     async def get(campaign_id: CampaignId, services: ServicesDep) -> CampaignView:
         """State, reason, progress (trials and rows), ETA, and each trial's state."""
         try:
-            return services.trials.campaign_status(campaign_id)
+            return await services.trials.fetch_campaign_status(campaign_id)
         except UnknownCampaign as exc:
             raise _error(exc) from exc
 
