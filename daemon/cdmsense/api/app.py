@@ -43,6 +43,7 @@ from cdmsense.api.shape_socket import ShapeSocketServer
 from cdmsense.api.state import STATE_KEY, ApiState, EventClients, api_state
 from cdmsense.config import Settings
 from cdmsense.service import ClientCounts, Services, shutdown, supervise
+from cdmsense.store.errors import StoreError, StoreFull
 from cdmsense.trials.archive import CampaignArchives
 
 log = logging.getLogger(__name__)
@@ -115,6 +116,20 @@ def create_app(settings: Settings, services: Services) -> FastAPI:
             shown.append({"type": "too_many_errors", "loc": ["body"], "input": None,
                           "msg": f"and {len(errors) - MAX_ERRORS_SHOWN} more errors"})
         return SafeJSONResponse({"detail": shown}, status_code=422)
+
+    @app.exception_handler(StoreError)
+    async def store_refused(request: Request, exc: StoreError) -> JSONResponse:
+        # The store refused a write (a full disk, an I/O error): the daemon's state, not the
+        # request's fault, so not a 4xx; and a named cause, not a bare 500. The daemon goes on
+        # (reads still work; a full disk's reserve is given up, docs/reliability.md).
+        full = isinstance(exc, StoreFull)
+        log.error("%s %s: the store refused the write: %s", request.method, request.url.path,
+                  exc)
+        cause = "the database or disk is full" if full else str(exc)
+        return SafeJSONResponse(
+            {"detail": f"the store could not write this ({cause}); try again when the data "
+                       f"directory ({settings.data_dir}) has room"},
+            status_code=507 if full else 503)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
