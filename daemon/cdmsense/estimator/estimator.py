@@ -202,6 +202,8 @@ class Estimator:
         self._shadowed: dict[str, tuple[Path, ...]] = {}
         self._histograms: dict[str, LatencyHistogram] = {}
         self._active: _Active | None = None
+        # The partner's calls (radii that follow the reading), whichever model is active.
+        self._partner_latency = LatencyHistogram(window)
         self._over_budget = False
         self.budget_warnings = 0
         self.calls = 0
@@ -364,16 +366,20 @@ class Estimator:
         out = (model.predict_one(rl, rr, el_mm, er_mm, depth_mm)
                if depth_mm is not None and isinstance(model, OnnxModel)
                else model.predict_one(rl, rr, el_mm, er_mm))
-        radii = active.radii or _NO_RADII
-        if active.partner is not None and active.partner_radii is not None:
-            # Radii that follow the reading; the partner's call is part of this estimate's cost.
-            other = active.partner.predict_one(rl, rr, el_mm, er_mm, depth_mm)
-            radii = active.partner_radii.radii(out, other)
         latency_us = (time.perf_counter_ns() - t0) / 1000.0
         active.latency.record(latency_us)
         self.calls += 1
         if self.calls % BUDGET_CHECK_EVERY == 0:
             self._check_budget(active)
+        radii = active.radii or _NO_RADII
+        if active.partner is not None and active.partner_radii is not None:
+            # Radii that follow the reading. The estimate is complete without them, so the
+            # partner's call is timed on its own (status: intervals_p50_us, intervals_p99_us),
+            # not against the estimate's budget; the stream's frame latency includes both.
+            t1 = time.perf_counter_ns()
+            other = active.partner.predict_one(rl, rr, el_mm, er_mm, depth_mm)
+            radii = active.partner_radii.radii(out, other)
+            self._partner_latency.record((time.perf_counter_ns() - t1) / 1000.0)
         if active.all_joints:
             joints = tuple(JointEstimate(k + 1, float(out[2 * k]), float(out[2 * k + 1]),
                                          radii[k]) for k in range(5))
@@ -431,6 +437,8 @@ class Estimator:
             "history_resets": None if active is None or active.history is None
             else dict(active.history.by_reason),
             "intervals": _intervals_kind(active),
+            "intervals_p50_us": self._partner_latency.recent_quantile_us(0.5),
+            "intervals_p99_us": self._partner_latency.recent_quantile_us(0.99),
         }
 
     def collect_metrics(self) -> Iterator[Metric]:

@@ -76,7 +76,10 @@ def test_the_estimator_asks_the_partner_and_streams_radii_that_follow_the_readin
         want = [q * (f + math.hypot(x, y)) for q, f, (x, y) in zip(Q, FLOOR, mine, strict=True)]
         assert [j.r90_mm for j in got.joints] == pytest.approx(want, rel=1e-5)
     assert got.r90_mm != dict(enumerate(FIXED, start=1))
-    assert est.status()["intervals"] == "per reading: scaled by the distance to b's estimate"
+    status = est.status()
+    assert status["intervals"] == "per reading: scaled by the distance to b's estimate"
+    # the partner's calls are timed on their own, not in the estimate's latency
+    assert status["intervals_p50_us"] is not None and status["intervals_p50_us"] > 0
 
 
 @pytest.mark.parametrize("case", ["missing", "other file", "one joint"])
@@ -95,4 +98,5 @@ def test_without_its_very_partner_the_model_keeps_its_fixed_radii(
     got = est.predict(500.0, 510.0, 50.0, 50.0, section=3)
     assert [j.r90_mm for j in got.joints] == FIXED
     assert est.status()["intervals"] == "fixed per joint"
+    assert est.status()["intervals_p50_us"] is None
     assert "its interval partner b" in caplog.text and "fixed radii are used" in caplog.text
