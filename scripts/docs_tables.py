@@ -288,6 +288,17 @@ def table_intervals(rel: str) -> Callable[[], str]:
     return render
 
 
+def _coverage_target_row(model: str, label: str, lo: float, hi: float,
+                         t: dict[str, Any]) -> str:
+    """One row of the coverage target's table from a report's pooled coverage ``t``."""
+    ci = t["ci95"]
+    got = f"{100 * t['coverage']:.1f} %" + (
+        f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else "")
+    return (f"| 90 % intervals cover held-out joints | {model} | {t['n_trials']} ({label}) | "
+            f"{100 * lo:.0f} … {100 * hi:.0f} % | {got} | "
+            f"{_verdict(lo <= t['coverage'] <= hi)} |")
+
+
 def table_intervals_target() -> str:
     """Issue 15's target "90 % intervals cover 85–95 % of held-out joints", per model."""
     lines = ["| target | model | fresh trials | wanted | got [95 % CI over trials] | |",
@@ -297,29 +308,18 @@ def table_intervals_target() -> str:
         lo, hi = report["target"]
         for row in report["models"]:
             t = (row["coverage"] or {}).get("total")
-            if not t:
-                continue
-            ci = t["ci95"]
-            got = f"{100 * t['coverage']:.1f} %" + (
-                f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else "")
-            lines.append(f"| 90 % intervals cover held-out joints | {row['model']} | "
-                         f"{t['n_trials']} ({label}) | {100 * lo:.0f} … {100 * hi:.0f} % | "
-                         f"{got} | {_verdict(lo <= t['coverage'] <= hi)} |")
+            if t:
+                lines.append(_coverage_target_row(row["model"], label, lo, hi, t))
     # The partner intervals' blind campaigns (scripts/partner_intervals.sh), with the radii
     # the daemon streams for the full and depth models.
     report = _load(PARTNER_INTERVALS)
     lo, hi = report["target"]
     for row in report["models"]:
         for s in row["sets"]:
-            if not s["set"].startswith("blind"):
-                continue
-            t = s["partner"]["total"]
-            ci = t["ci95"]
-            lines.append(f"| 90 % intervals cover held-out joints | {row['model']} | "
-                         f"{t['n_trials']} ({s['set'].split(' (')[0]}, uniform depths) | "
-                         f"{100 * lo:.0f} … {100 * hi:.0f} % | {100 * t['coverage']:.1f} % "
-                         f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}] | "
-                         f"{_verdict(lo <= t['coverage'] <= hi)} |")
+            if s["set"].startswith("blind"):
+                label = f"{s['set'].split(' (')[0]}, uniform depths"
+                lines.append(_coverage_target_row(row["model"], label, lo, hi,
+                                                  s["partner"]["total"]))
     return "\n".join(lines)
 
 
