@@ -59,17 +59,27 @@ typecheck: $(VENV)/.dev-installed ## mypy --strict on the package
 # starts once); the `serial` tests (wall-clock bounds, rates, firmware on simavr) run after it,
 # alone, as they are timed. Both stages run even when the first fails; then
 # scripts/check_test_split.py checks that together they ran every collected test exactly once.
+# Each stage prints its slowest tests, so a CI log says where the suite's ~10 minutes go.
 PYTEST_WORKERS ?= 2
+PYTEST_DURATIONS ?= 12
 SPLIT_DIR := .pytest-split
+
+# Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set in the environment: without it,
+# every process compiles the package from source again (each daemon and CLI run the suite
+# starts: ~0.3 s of CPU each) and pytest rewrites every test module's asserts again in each
+# stage (the serial stage's collection: ~13 s cold, ~5 s cached). The caches are __pycache__
+# directories, which git ignores.
+pytest: export PYTHONDONTWRITEBYTECODE :=
 
 pytest: $(VENV)/.dev-installed ## every test: the bulk on 2 workers, then the serial ones alone
 	@rm -rf $(SPLIT_DIR)
 	@status=0; \
 	echo "== pytest, stage 1 of 2: -m 'not serial' on $(PYTEST_WORKERS) workers"; \
 	CDMSENSE_TEST_SPLIT=$(SPLIT_DIR)/parallel $(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile \
-	  -m "not serial" || status=$$?; \
+	  --durations=$(PYTEST_DURATIONS) -m "not serial" || status=$$?; \
 	echo "== pytest, stage 2 of 2: -m serial, one process"; \
-	CDMSENSE_TEST_SPLIT=$(SPLIT_DIR)/serial $(BIN)/pytest -p no:xdist -m serial || status=$$?; \
+	CDMSENSE_TEST_SPLIT=$(SPLIT_DIR)/serial $(BIN)/pytest -p no:xdist \
+	  --durations=$(PYTEST_DURATIONS) -m serial || status=$$?; \
 	$(BIN)/python scripts/check_test_split.py $(SPLIT_DIR) || status=$$?; \
 	exit $$status
 

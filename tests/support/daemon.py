@@ -20,6 +20,14 @@ import httpx
 URL_RE = re.compile(r"(http://127\.0\.0\.1:(\d+))/\?token=(\S+)")
 TEST_TOKEN = "integration-test-token-0123"
 
+# The daemon's environment for a twin 10x faster than real time, for a test about what the
+# daemon does and keeps rather than how long it takes: moves, slides, scans and the samples of a
+# trial's steps come 10x sooner (the twin's 20 Hz are 200 Hz of wall time). The twin's watchdog
+# counts twin time, so it is set to 60 s of it (6 s of wall time): the daemon's pings, every
+# 0.5 s of wall time, keep it quiet as they do at 1x. The daemon's own timings (settle times,
+# the link's silence, timeouts) stay in wall time. Not for a test of rates or wall-clock bounds.
+FAST_TWIN: dict[str, str] = {"CDMSENSE_SIM_TIME_SCALE": "10", "CDMSENSE_SIM_WATCHDOG_S": "60"}
+
 
 @dataclass
 class DaemonProcess:
