@@ -12,13 +12,13 @@ import asyncio
 import shutil
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
 from pydantic import SecretStr
 
 from cdmsense.config import REPO_ROOT, Settings
+from support.polling import until
 from support.twin import SCALE, SMALL, running_app, twin_params, twin_rig
 
 TOKEN = "scan-queue-token-0123456789abcdef"
@@ -33,16 +33,6 @@ async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
                         web_dir=tmp_path / "web")
     async with running_app(settings, twin_rig(SCALE, twin_params(11))) as daemon:
         yield daemon.client
-
-
-async def until(client: httpx.AsyncClient, path: str, predicate: Any,
-                timeout_s: float = 60.0) -> Any:
-    async with asyncio.timeout(timeout_s):
-        while True:
-            body = (await client.get(path)).json()
-            if predicate(body):
-                return body
-            await asyncio.sleep(0.02)
 
 
 async def test_a_trial_queued_under_a_scan_says_so_and_waits_for_it(

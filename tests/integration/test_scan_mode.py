@@ -8,7 +8,6 @@ import dataclasses
 import shutil
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any
 
 import httpx
 import numpy as np
@@ -18,6 +17,7 @@ from pydantic import SecretStr
 from cdmsense.config import REPO_ROOT, Settings
 from cdmsense.sim.params import TwinParams
 from cdmsense.sim.world import TwinWorld
+from support.polling import until
 from support.twin import SCALE, link_timing, running_app, twin_rig
 
 TOKEN = "scan-test-token-0123456789abcdef"
@@ -41,16 +41,6 @@ async def rig(tmp_path: Path) -> AsyncIterator[tuple[httpx.AsyncClient, TwinWorl
     twin = dataclasses.replace(twin, parts=dataclasses.replace(twin.parts, timing=timing))
     async with running_app(settings, twin) as daemon:
         yield daemon.client, twin.world
-
-
-async def until(client: httpx.AsyncClient, path: str, predicate: Any,
-                timeout_s: float = 60.0) -> dict[str, Any]:
-    async with asyncio.timeout(timeout_s):
-        while True:
-            body = (await client.get(path)).json()
-            if predicate(body):
-                return dict(body)
-            await asyncio.sleep(0.05)
 
 
 async def test_a_scan_fuses_five_joints_and_the_e_stop_ends_it_for_good(

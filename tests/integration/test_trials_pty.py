@@ -51,7 +51,7 @@ async def test_a_pulled_pty_mid_trial_resumes_with_no_duplicate_or_missing_row(
         held = store.row_count(record.id)
         await asyncio.sleep(0.3)
         assert store.row_count(record.id) == held
-        twin.replug()
+        twin.replug("dtr")  # a board with its own supply: its counts kept
         done = await manager.wait_trial(record.id, timeout_s=30)
         assert done.state == "completed", done.reason
         rows = store.rows(record.id)

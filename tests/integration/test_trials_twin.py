@@ -119,7 +119,7 @@ async def test_a_pulled_cable_pauses_and_resumes_with_no_duplicate_or_missing_ro
         await wait_state(b, record.id, "paused")
         assert "link lost" in b.manager.trial(record.id).reason
         await asyncio.sleep(0.3)
-        b.twin.opener.replug()
+        b.twin.opener.replug("dtr")  # a board with its own supply: its counts kept
         done = await b.manager.wait_trial(record.id, timeout_s=30)
         assert done.state == "completed", done.reason
         assert_contiguous(b, record.id, spec)
@@ -358,7 +358,7 @@ async def test_without_auto_resume_a_dropped_link_waits_for_resume(tmp_path: Pat
         await wait_rows(b, record.id, 5)
         b.twin.opener.unplug()
         await wait_state(b, record.id, "paused")
-        b.twin.opener.replug()
+        b.twin.opener.replug("dtr")  # a board with its own supply: its counts kept
         await b.link.wait_connected(5)
         await asyncio.sleep(0.2)
         assert b.manager.trial(record.id).state == "paused"
@@ -369,6 +369,7 @@ async def test_without_auto_resume_a_dropped_link_waits_for_resume(tmp_path: Pat
 
 
 async def test_sim_dataset_writes_the_archive_and_its_csvs(tmp_path: Path) -> None:
+    from cdmsense.sim.params import TwinParams
     from cdmsense.trials.simdataset import sim_dataset
 
     spec = CampaignSpec(sections=[1, 5], repeats=1, direction="both", max_steps=40,
@@ -376,7 +377,12 @@ async def test_sim_dataset_writes_the_archive_and_its_csvs(tmp_path: Path) -> No
     out = tmp_path / "dataset"
     # Bounded, inside pytest-timeout (120 s): under a heavy load this once hung for 25 min and
     # neither pytest-timeout nor SIGINT ended it; now it fails here with a TimeoutError.
-    archive = await sim_dataset(out, 11, spec, time_scale=SCALE, timeout_s=110)
+    # The twin's watchdog at 300 s of twin time, 3 s real at x100, as support.twin.twin_params
+    # gives the bench's (sim_dataset's own default stretches it to 0.2 s real): on a loaded
+    # machine a stall of the test's loop longer than that tripped it, the e-stop latched, and
+    # the campaign waited out the timeout (seen under a load average of 9).
+    params = TwinParams.realistic(11, watchdog_s=300.0)
+    archive = await sim_dataset(out, 11, spec, time_scale=SCALE, params=params, timeout_s=110)
     assert archive == out / "cdmsense-dataset-seed11.zip" and archive.is_file()
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["twin"]["params"]["seed"] == 11 and manifest["rig"]["kind"] == "digital twin"

@@ -6,10 +6,11 @@ from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Body, HTTPException, Path, status
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 
 from cdmsense.api.deps import ServicesDep, TokenDep
 from cdmsense.api.state import ApiStateDep
+from cdmsense.api.store_reads import read_json
 from cdmsense.api.trials import LabelQuery, OrderQuery, StatesQuery, TagQuery, refuse_on_replay
 from cdmsense.estop import EStopLatched
 from cdmsense.trials import (
@@ -21,7 +22,8 @@ from cdmsense.trials import (
 )
 from cdmsense.trials.archive import download_name
 from cdmsense.trials.plan import CampaignPlan, campaign_plan
-from cdmsense.trials.views import CampaignSummary, CampaignView, campaign_summary
+from cdmsense.trials.reads import read_campaign_summaries, read_campaign_view
+from cdmsense.trials.views import CampaignSummary, CampaignView
 
 CampaignId = Annotated[int, Path(ge=1, le=2**62, description="campaign id")]
 
@@ -67,24 +69,23 @@ def router() -> APIRouter:
         return campaign_plan(body or CampaignSpec(), list(services.trials.runner.timings),
                              sample_rate_hz=services.settings.sample_rate_hz)
 
-    @api.get("")
+    # The reads below run off the event loop, in the store's read pool (api/store_reads.py).
+    @api.get("", response_model=list[CampaignSummary])
     async def list_campaigns(services: ServicesDep, states: StatesQuery = None,
                              label: LabelQuery = None, tag: TagQuery = None,
-                             order: OrderQuery = "oldest") -> list[CampaignSummary]:
+                             order: OrderQuery = "oldest") -> Response:
         """Every campaign (oldest first, or ``order=newest``), filtered by ``state``
         (repeatable), ``label`` (any part, any case) and ``tag``."""
-        manager = services.trials
-        found = manager.store.campaigns(states=states, label=label, tag=tag,
-                                        newest_first=order == "newest")
-        # Each campaign's trials are read in a worker thread: big campaigns, a polled list.
-        views = await manager.fetch_campaign_statuses([c.id for c in found])
-        return [campaign_summary(view) for view in views]
+        return await read_json(services, list[CampaignSummary], read_campaign_summaries,
+                               services.trials.runner.mean_step_s, states=states, label=label,
+                               tag=tag, newest_first=order == "newest")
 
-    @api.get("/{campaign_id}")
-    async def get(campaign_id: CampaignId, services: ServicesDep) -> CampaignView:
+    @api.get("/{campaign_id}", response_model=CampaignView)
+    async def get(campaign_id: CampaignId, services: ServicesDep) -> Response:
         """State, reason, progress (trials and rows), ETA, and each trial's state."""
         try:
-            return await services.trials.fetch_campaign_status(campaign_id)
+            return await read_json(services, CampaignView, read_campaign_view, campaign_id,
+                                   services.trials.runner.mean_step_s)
         except UnknownCampaign as exc:
             raise _error(exc) from exc
 

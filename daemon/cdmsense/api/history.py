@@ -5,12 +5,15 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Path, status
+from fastapi.responses import Response
 
 from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.api.store_reads import read_json
 from cdmsense.service import Services
 from cdmsense.trials import UnknownCampaign, UnknownTrial
 from cdmsense.trials.annotation import Annotation
-from cdmsense.trials.views import CampaignView, EventView, TrialView, event_view
+from cdmsense.trials.reads import read_campaign_events, read_trial_events
+from cdmsense.trials.views import CampaignView, EventView, TrialView
 
 TrialId = Annotated[int, Path(ge=1, le=2**62, description="trial id")]
 CampaignId = Annotated[int, Path(ge=1, le=2**62, description="campaign id")]
@@ -55,12 +58,15 @@ def router() -> APIRouter:
                                                  "tags": view.tags})
         return view
 
-    @api.get("/api/trials/{trial_id}/events")
-    async def trial_events(trial_id: TrialId, services: ServicesDep) -> list[EventView]:
+    # The event logs are read off the event loop, in the store's read pool.
+    @api.get("/api/trials/{trial_id}/events", response_model=list[EventView])
+    async def trial_events(trial_id: TrialId, services: ServicesDep) -> Response:
         """What happened to the trial, oldest first: created, each state change with its
         reason, operator prompts, edits of its notes and tags."""
-        _trial_exists(services, trial_id)
-        return [event_view(e) for e in services.store.trial_events(trial_id)]
+        try:
+            return await read_json(services, list[EventView], read_trial_events, trial_id)
+        except UnknownTrial as exc:
+            raise _missing(exc) from exc
 
     @api.patch("/api/campaigns/{campaign_id}", dependencies=[TokenDep])
     async def annotate_campaign(campaign_id: CampaignId, body: Annotated[Annotation, Body()],
@@ -73,11 +79,13 @@ def router() -> APIRouter:
                                                     "notes": view.notes, "tags": view.tags})
         return view
 
-    @api.get("/api/campaigns/{campaign_id}/events")
-    async def campaign_events(campaign_id: CampaignId, services: ServicesDep
-                              ) -> list[EventView]:
+    @api.get("/api/campaigns/{campaign_id}/events", response_model=list[EventView])
+    async def campaign_events(campaign_id: CampaignId, services: ServicesDep) -> Response:
         """The campaign's own events, oldest first (its trials' are on each trial)."""
-        _campaign_exists(services, campaign_id)
-        return [event_view(e) for e in services.store.campaign_events(campaign_id)]
+        try:
+            return await read_json(services, list[EventView], read_campaign_events,
+                                   campaign_id)
+        except UnknownCampaign as exc:
+            raise _missing(exc) from exc
 
     return api

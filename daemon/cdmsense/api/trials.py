@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from itertools import chain
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, status
 from fastapi.responses import Response
 
 from cdmsense.api.deps import ServicesDep, TokenDep
+from cdmsense.api.store_reads import read_json, read_rows_json
 from cdmsense.estop import EStopLatched
 from cdmsense.service import Services
-from cdmsense.store import Layout, read_rows, to_csv
+from cdmsense.store import Layout, to_csv
+from cdmsense.store.db import iter_rows
 from cdmsense.store.export import spec_depth_mm
 from cdmsense.trials import (
     InvalidTransition,
@@ -21,8 +24,13 @@ from cdmsense.trials import (
     TrialSpec,
     UnknownTrial,
 )
+from cdmsense.trials.reads import (
+    read_queue,
+    read_trial_status,
+    read_trial_statuses,
+)
 from cdmsense.trials.states import TrialState
-from cdmsense.trials.views import QueueEntry, RowsPage, TrialView, row_payload
+from cdmsense.trials.views import QueueEntry, RowsPage, TrialView
 
 TrialId = Annotated[int, Path(ge=1, le=2**62, description="trial id")]
 # The history's filters (GET /api/trials and GET /api/campaigns).
@@ -58,10 +66,11 @@ def trial_call_error(exc: UnknownTrial | InvalidTransition) -> HTTPException:
 
 def _export(manager: TrialManager, trial_id: int, layout: Layout,
             depth_mm: float | None = None) -> str:
-    """In a worker thread, on its own read connection: the runner's writes never wait on it."""
+    """In a worker thread, on its own read connection: the runner's writes never wait on it.
+    The rows are read a chunk at a time (the text alone lives whole: shorter collections)."""
     conn = manager.store.reader()
     try:
-        return to_csv(read_rows(conn, trial_id), layout, depth_mm)
+        return to_csv(chain.from_iterable(iter_rows(conn, trial_id)), layout, depth_mm)
     finally:
         conn.close()
 
@@ -82,14 +91,16 @@ def router() -> APIRouter:
             raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
         return manager.trial_status(record.id)
 
-    @api.get("/queue")
-    async def queue(services: ServicesDep) -> list[QueueEntry]:
+    # The reads below run off the event loop, in the store's read pool (api/store_reads.py).
+    @api.get("/queue", response_model=list[QueueEntry])
+    async def queue(services: ServicesDep) -> Response:
         """The trials waiting to run, in run order (queued, then held), each with its spec,
         its `position`, `waiting_for` (why, in words) and whether it is `removable` on its own
         (`POST /api/trials/{id}/abort` removes it; a campaign's trials go with the campaign)."""
-        return services.trials.queue()
+        return await read_json(services, list[QueueEntry], read_queue,
+                               services.trials.live_snapshot())
 
-    @api.get("")
+    @api.get("", response_model=list[TrialView])
     async def list_trials(
         services: ServicesDep,
         states: StatesQuery = None,
@@ -101,22 +112,22 @@ def router() -> APIRouter:
         order: OrderQuery = "oldest",
         offset: Annotated[int, Query(ge=0, le=2**31)] = 0,
         limit: Annotated[int | None, Query(ge=1, le=100_000)] = None,
-    ) -> list[TrialView]:
+    ) -> Response:
         """Every trial (oldest first, or ``order=newest``) with state, reason, progress, notes
         and tags; filtered by ``state`` (repeatable), ``section``, ``label`` (any part, any
         case), ``tag`` and ``campaign_id``; paged with ``offset`` and ``limit``."""
-        manager = services.trials
-        found = manager.store.trials(
+        return await read_json(  # the queue read once, not once a trial
+            services, list[TrialView], read_trial_statuses, services.trials.live_snapshot(),
             states=states, section=section, label=label, tag=tag, campaign_id=campaign_id,
             newest_first=order == "newest", offset=offset, limit=limit)
-        return manager.trial_statuses(found)  # the queue read once, not once a trial
 
-    @api.get("/{trial_id}")
-    async def get(trial_id: TrialId, services: ServicesDep) -> TrialView:
+    @api.get("/{trial_id}", response_model=TrialView)
+    async def get(trial_id: TrialId, services: ServicesDep) -> Response:
         """One trial: ``state``, ``reason``, ``progress: {done, total}``, ``eta_s``, spec."""
         try:
-            return services.trials.trial_status(trial_id)
-        except (UnknownTrial, InvalidTransition) as exc:
+            return await read_json(services, TrialView, read_trial_status,
+                                   services.trials.live_snapshot(), trial_id)
+        except UnknownTrial as exc:
             raise trial_call_error(exc) from exc
 
     def control(name: Literal["pause", "resume", "abort"]) -> Any:
@@ -146,22 +157,18 @@ def router() -> APIRouter:
              summary="Abort: the trial ends aborted (actuators back to 0); a waiting one "
                      "leaves the queue")(control("abort"))
 
-    @api.get("/{trial_id}/rows")
+    @api.get("/{trial_id}/rows", response_model=RowsPage)
     async def rows(
         trial_id: TrialId,
         services: ServicesDep,
         offset: Annotated[int, Query(ge=0, le=2**31)] = 0,
         limit: Annotated[int, Query(ge=1, le=100_000)] = 10_000,
-    ) -> RowsPage:
+    ) -> Response:
         """The committed rows in index order (NaN as null; ``joints_mm`` null without truth)."""
-        manager = services.trials
         try:
-            record = manager.trial(trial_id)
+            return await read_rows_json(services, trial_id, offset=offset, limit=limit)
         except UnknownTrial as exc:
             raise trial_call_error(exc) from exc
-        found = manager.store.rows(trial_id, offset=offset, limit=limit)
-        return RowsPage(trial_id=trial_id, total=record.done_rows, offset=offset,
-                        rows=[row_payload(r) for r in found])
 
     @api.get("/{trial_id}/csv", response_class=Response,
              responses={200: {"content": {"text/csv": {}}}})

@@ -2,8 +2,10 @@
 
 Calls are synchronous and cheap (a row insert is one small transaction, well under a millisecond
 to a few milliseconds with ``synchronous=NORMAL``; see ``bench/trials.py``), so the trial runner
-makes them on the event loop. Long reads (exports, archives) open their own connection with
-:meth:`Store.reader` and run in a thread, which WAL lets proceed beside the writer.
+makes them on the event loop. Reads that turn many rows into objects (the API's lists, a rows
+page) go through :attr:`Store.reads`, a small pool of read-only connections in worker threads
+(``read_pool.py``); the longest (exports, archives) open their own connection with
+:meth:`Store.reader` in a thread. WAL lets both proceed beside the writer.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from cdmsense.store.errors import DuplicateRow, StoreError, StoreFull, StoreWriteError
+from cdmsense.store.read_pool import ReadPool
 from cdmsense.store.records import (
     JOINTS,
     CampaignRecord,
@@ -182,8 +186,10 @@ def _translated(what: str) -> Iterator[None]:
 def connect(path: Path, *, readonly: bool = False) -> sqlite3.Connection:
     """A connection with the pragmas every CDMSense connection uses."""
     if readonly:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, isolation_level=None,
-                               check_same_thread=False)
+        # The path quoted: a '?', '#' or '%' in the data directory's name is part of the name.
+        conn = sqlite3.connect(f"file:{quote(str(path.absolute()))}?mode=ro", uri=True,
+                               isolation_level=None, check_same_thread=False)
+        conn.execute("PRAGMA query_only = ON")
     else:
         conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
     conn.row_factory = sqlite3.Row  # columns read by name
@@ -220,6 +226,8 @@ class Store:
             self._conn.close()
             raise
         self.interrupted_at_open: list[int] = []
+        # Reads off the event loop (its threads and connections start at the first read).
+        self.reads = ReadPool(self.reader, name=path)
         self._reserve = path.with_name(RESERVE_FILENAME)
         self.ensure_reserve()
 
@@ -260,6 +268,8 @@ class Store:
         return store
 
     def close(self) -> None:
+        """Close the read pool (its reads under way finish first), then the writer."""
+        self.reads.close()
         with self._lock:
             self._conn.close()
 
@@ -355,29 +365,10 @@ class Store:
     ) -> list[TrialRecord]:
         """Trials, oldest first (or newest first), filtered: ``label`` matches any part of the
         label, case-insensitively; ``tag`` one whole tag."""
-        where: list[str] = []
-        params: list[object] = []
-        if campaign_id is not None:
-            where.append("t.campaign_id = ?")
-            params.append(campaign_id)
-        if states is not None:
-            wanted = list(states)
-            where.append(f"t.state IN ({','.join('?' * len(wanted))})")
-            params.extend(wanted)
-        if section is not None:
-            where.append("t.section = ?")
-            params.append(section)
-        _text_filters(where, params, "t.", label, tag)
-        sql = _TRIAL_SELECT + (f" WHERE {' AND '.join(where)}" if where else "")
-        if newest_first:
-            order = " ORDER BY t.id DESC"
-        else:
-            order = (" ORDER BY t.campaign_pos, t.id" if campaign_id is not None
-                     else " ORDER BY t.id")
-        order += " LIMIT ? OFFSET ?"
-        params.extend((-1 if limit is None else limit, offset))
         with self._read() as conn:
-            return [_trial_from(v) for v in conn.execute(sql + order, params)]
+            return select_trials(conn, campaign_id=campaign_id, states=states,
+                                 section=section, label=label, tag=tag,
+                                 newest_first=newest_first, limit=limit, offset=offset)
 
     def set_trial_state(
         self, trial_id: int, state: str, reason: str = "", *, started: bool = False,
@@ -529,17 +520,9 @@ class Store:
         tag: str | None = None, newest_first: bool = False,
     ) -> list[CampaignRecord]:
         """Campaigns, oldest first (or newest first), filtered as :meth:`trials` does."""
-        where: list[str] = []
-        params: list[object] = []
-        if states is not None:
-            wanted = list(states)
-            where.append(f"state IN ({','.join('?' * len(wanted))})")
-            params.extend(wanted)
-        _text_filters(where, params, "", label, tag)
-        sql = _CAMPAIGN_SELECT + (f" WHERE {' AND '.join(where)}" if where else "")
-        sql += " ORDER BY id DESC" if newest_first else " ORDER BY id"
         with self._read() as conn:
-            return [_campaign_from(v) for v in conn.execute(sql, params)]
+            return select_campaigns(conn, states=states, label=label, tag=tag,
+                                    newest_first=newest_first)
 
     def set_campaign_state(self, campaign_id: int, state: str, reason: str = "", *,
                            started: bool = False, ended: bool = False) -> None:
@@ -596,15 +579,12 @@ class Store:
 
     def trial_events(self, trial_id: int) -> list[EventRecord]:
         with self._read() as conn:
-            return [_event_from(v) for v in conn.execute(
-                f"{_EVENT_SELECT} WHERE trial_id = ? ORDER BY id", (trial_id,))]
+            return select_trial_events(conn, trial_id)
 
     def campaign_events(self, campaign_id: int) -> list[EventRecord]:
         """The campaign's own events (its trials' are theirs)."""
         with self._read() as conn:
-            return [_event_from(v) for v in conn.execute(
-                f"{_EVENT_SELECT} WHERE campaign_id = ? AND trial_id IS NULL ORDER BY id",
-                (campaign_id,))]
+            return select_campaign_events(conn, campaign_id)
 
     # --- calibrations ---------------------------------------------------------------------------
 
@@ -656,6 +636,18 @@ def read_rows(conn: sqlite3.Connection, trial_id: int, *, offset: int = 0,
         (trial_id, -1 if limit is None else limit, offset))]
 
 
+def iter_rows(conn: sqlite3.Connection, trial_id: int, *, offset: int = 0,
+              limit: int | None = None, chunk: int = 500) -> Iterator[list[TrialRow]]:
+    """:func:`read_rows` ``chunk`` rows at a time: a long page never lives whole as objects
+    (each chunk is garbage before the next is read; a big live heap makes every full garbage
+    collection, which holds the GIL, longer)."""
+    cursor = conn.execute(
+        f"SELECT {_ROW_COLUMNS} FROM rows WHERE trial_id = ? ORDER BY idx LIMIT ? OFFSET ?",
+        (trial_id, -1 if limit is None else limit, offset))
+    while batch := cursor.fetchmany(chunk):
+        yield [_row_from(v) for v in batch]
+
+
 def read_trial(conn: sqlite3.Connection, trial_id: int) -> TrialRecord | None:
     values = conn.execute(f"{_TRIAL_SELECT} WHERE t.id = ?", (trial_id,)).fetchone()
     return None if values is None else _trial_from(values)
@@ -669,4 +661,64 @@ def read_campaign(conn: sqlite3.Connection, campaign_id: int) -> CampaignRecord 
 def read_campaign_trials(conn: sqlite3.Connection, campaign_id: int) -> list[TrialRecord]:
     return [_trial_from(v) for v in conn.execute(
         f"{_TRIAL_SELECT} WHERE t.campaign_id = ? ORDER BY t.campaign_pos, t.id",
+        (campaign_id,))]
+
+
+def select_trials(
+    conn: sqlite3.Connection, *, campaign_id: int | None = None,
+    states: Iterable[str] | None = None, section: int | None = None, label: str | None = None,
+    tag: str | None = None, newest_first: bool = False, limit: int | None = None,
+    offset: int = 0,
+) -> list[TrialRecord]:
+    """:meth:`Store.trials` on any connection."""
+    where: list[str] = []
+    params: list[object] = []
+    if campaign_id is not None:
+        where.append("t.campaign_id = ?")
+        params.append(campaign_id)
+    if states is not None:
+        wanted = list(states)
+        where.append(f"t.state IN ({','.join('?' * len(wanted))})")
+        params.extend(wanted)
+    if section is not None:
+        where.append("t.section = ?")
+        params.append(section)
+    _text_filters(where, params, "t.", label, tag)
+    sql = _TRIAL_SELECT + (f" WHERE {' AND '.join(where)}" if where else "")
+    if newest_first:
+        order = " ORDER BY t.id DESC"
+    else:
+        order = (" ORDER BY t.campaign_pos, t.id" if campaign_id is not None
+                 else " ORDER BY t.id")
+    order += " LIMIT ? OFFSET ?"
+    params.extend((-1 if limit is None else limit, offset))
+    return [_trial_from(v) for v in conn.execute(sql + order, params)]
+
+
+def select_campaigns(
+    conn: sqlite3.Connection, *, states: Iterable[str] | None = None, label: str | None = None,
+    tag: str | None = None, newest_first: bool = False,
+) -> list[CampaignRecord]:
+    """:meth:`Store.campaigns` on any connection."""
+    where: list[str] = []
+    params: list[object] = []
+    if states is not None:
+        wanted = list(states)
+        where.append(f"state IN ({','.join('?' * len(wanted))})")
+        params.extend(wanted)
+    _text_filters(where, params, "", label, tag)
+    sql = _CAMPAIGN_SELECT + (f" WHERE {' AND '.join(where)}" if where else "")
+    sql += " ORDER BY id DESC" if newest_first else " ORDER BY id"
+    return [_campaign_from(v) for v in conn.execute(sql, params)]
+
+
+def select_trial_events(conn: sqlite3.Connection, trial_id: int) -> list[EventRecord]:
+    return [_event_from(v) for v in conn.execute(
+        f"{_EVENT_SELECT} WHERE trial_id = ? ORDER BY id", (trial_id,))]
+
+
+def select_campaign_events(conn: sqlite3.Connection, campaign_id: int) -> list[EventRecord]:
+    """The campaign's own events (its trials' are theirs), on any connection."""
+    return [_event_from(v) for v in conn.execute(
+        f"{_EVENT_SELECT} WHERE campaign_id = ? AND trial_id IS NULL ORDER BY id",
         (campaign_id,))]

@@ -15,5 +15,9 @@ class StoreFull(StoreWriteError):
     """The disk (or the database's page limit) is full: SQLite's ``SQLITE_FULL``."""
 
 
+class StoreBusy(StoreError):
+    """Too many reads are under way or waiting (the read pool's bound): try again shortly."""
+
+
 class DuplicateRow(StoreError):
     """A row with this trial id and index is already committed."""

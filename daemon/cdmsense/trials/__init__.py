@@ -1,6 +1,6 @@
 """Trials and campaigns: the paper's data-collection protocol as a resumable state machine."""
 
-from cdmsense.trials.manager import SlideRequired, TrialManager, UnknownCampaign, UnknownTrial
+from cdmsense.trials.manager import SlideRequired, TrialManager
 from cdmsense.trials.runner import RunnerConfig, StepTiming, TrialControl, TrialRunner
 from cdmsense.trials.spec import CampaignSpec, Step, StepParams, TrialSpec, step_plan
 from cdmsense.trials.states import (
@@ -11,6 +11,7 @@ from cdmsense.trials.states import (
     TrialState,
     next_state,
 )
+from cdmsense.trials.unknown import UnknownCampaign, UnknownTrial
 
 __all__ = [
     "END_STATES",

@@ -50,6 +50,7 @@ ARCHIVE_MODE = 0o644  # a dataset is shared: readable by the group and others, l
 # A superseded snapshot of a running campaign is deleted this long after it was made, not at
 # once: a download of it may still be reading it by path.
 SUPERSEDED_KEEP_S = 600.0
+TEMP_PREFIX = ".archive-"  # an archive being written, renamed into place when whole
 
 log = logging.getLogger(__name__)
 
@@ -173,7 +174,7 @@ def write_archive(store: Store, campaign_id: int, out: Path, *, created_at: floa
     """
     files = build_archive_files(store, campaign_id, created_at=created_at)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".archive-", suffix=".zip", dir=out.parent)
+    fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX, suffix=".zip", dir=out.parent)
     try:
         with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
             stamp = datetime.fromtimestamp(created_at, UTC).timetuple()[:6]
@@ -281,3 +282,4 @@ class CampaignArchives:
                     old.unlink()
             except OSError as exc:  # gone already, or not ours to remove: not fatal
                 log.debug("archive %s: not removed: %s", old, exc)
+

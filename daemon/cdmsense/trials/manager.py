@@ -27,7 +27,8 @@ from typing_extensions import TypedDict
 from cdmsense.clock import Clock
 from cdmsense.estop import REASON_PREFIX, EStopLatch, LatchEvent
 from cdmsense.rig.estop_watch import EStopWatch
-from cdmsense.store.db import Store, read_campaign, read_campaign_trials
+from cdmsense.rig.reset_watch import ResetWatch
+from cdmsense.store.db import Store
 from cdmsense.store.errors import StoreError
 from cdmsense.store.records import CampaignRecord, TrialRecord
 from cdmsense.trials import campaign_policy
@@ -36,6 +37,16 @@ from cdmsense.trials.campaign_create import ExpandedCampaign, expand_campaign
 from cdmsense.trials.identity import Identity, campaign_identity
 from cdmsense.trials.ports import EventSink, GroundTruthSource, TrialRig
 from cdmsense.trials.progress_feed import CampaignProgressFeed
+from cdmsense.trials.reads import (
+    WAITING_STATES,
+    LiveSnapshot,
+    campaign_view_of,
+    live_facts,
+    queue_of,
+    read_campaign_view,
+    statuses_of,
+    stopped_by_estop,
+)
 from cdmsense.trials.runner import RunnerConfig, TrialControl, TrialRunner, UnrecordedEnd
 from cdmsense.trials.spec import CampaignSpec, TrialSpec
 from cdmsense.trials.states import (
@@ -46,27 +57,16 @@ from cdmsense.trials.states import (
     TrialState,
     next_state,
 )
+from cdmsense.trials.unknown import UnknownCampaign, UnknownTrial
 from cdmsense.trials.views import (
     CampaignView,
     LiveFacts,
     QueueEntry,
-    QueuePlace,
     TrialView,
-    campaign_view,
-    queue_entry,
     trial_view,
-    waiting_for,
 )
 
 log = logging.getLogger(__name__)
-
-
-class UnknownTrial(LookupError):
-    """No trial with that id (the API answers 404)."""
-
-
-class UnknownCampaign(LookupError):
-    """No campaign with that id (the API answers 404)."""
 
 
 class RigBusy(Exception):
@@ -75,12 +75,6 @@ class RigBusy(Exception):
 
 class SlideRequired(Exception):
     """A trial at its own depth (``depth_mm``) on a rig without motorised racks (409)."""
-
-
-def stopped_by_estop(record: TrialRecord) -> bool:
-    """A campaign trial the e-stop ended: the campaign runs it again when it is resumed."""
-    return (record.state == TrialState.ABORTED and record.campaign_id is not None
-            and (record.reason or "").startswith(REASON_PREFIX))
 
 
 class QueueCounts(TypedDict):
@@ -127,6 +121,9 @@ class TrialManager:
         self._manual_commands: list[str] = []  # what holds the queue, for its waiting_for
         self._wake = asyncio.Event()
         self._creations: set[asyncio.Task[CampaignRecord]] = set()  # campaigns being written
+        # Campaigns between their POST and their announcement (expanded and written in worker
+        # threads): the rig is theirs already, no manual command is admitted meanwhile.
+        self._campaigns_arriving = 0
         self._active: TrialControl | None = None
         self._worker: asyncio.Task[None] | None = None
         self._ended: dict[int, asyncio.Event] = {}
@@ -156,9 +153,12 @@ class TrialManager:
         """Watch the rig for e-stops and run queued trials one after another, until cancelled."""
         watch = EStopWatch(self.rig, self.estop)
         watch.attach()
+        restarts = ResetWatch(self.rig, self.estop)  # a rig that restarted without its counts
+        restarts.attach()
         try:
             await self._serve_queue()
         finally:
+            restarts.detach()
             await watch.detach()
 
     async def _serve_queue(self) -> None:
@@ -358,6 +358,8 @@ class TrialManager:
         queued = None if self.estop.engaged else self._first_queued()
         if queued is not None:
             return f"trial {queued.id} is queued to start now"
+        if self._campaigns_arriving and not self.estop.engaged:
+            return "a campaign is being queued"
         for campaign in self.store.campaigns():
             if campaign.state == TrialState.RUNNING:
                 return f"campaign {campaign.id} is running"
@@ -505,49 +507,29 @@ class TrialManager:
     def trial_statuses(self, records: list[TrialRecord]) -> list[TrialView]:
         """:meth:`trial_status` of each of ``records``, the queue read once for all of them
         (``GET /api/trials`` with a 1000-trial campaign queued: once, not once a trial)."""
-        waiting = [r for r in records if r.state in (TrialState.QUEUED, TrialState.PAUSED)]
-        running = None if self._active is None else self._active.trial_id
-        places = {q.id: QueuePlace(position=q.position, held=q.held,
-                                   waiting_for=q.waiting_for, running=running)
-                  for q in (self.queue() if waiting else [])}
-        return [trial_view(r, self._live(r), places.get(r.id)
-                           if r.state in (TrialState.QUEUED, TrialState.PAUSED) else None)
-                for r in records]
+        return statuses_of(self.live_snapshot(), records, self.queue)
+
+    def live_snapshot(self) -> LiveSnapshot:
+        """What the manager knows beyond the store, now: the views off the loop
+        (:mod:`cdmsense.trials.reads`) are built from it."""
+        control = self._active
+        return LiveSnapshot(
+            active=None if control is None else control.trial_id,
+            pause_requested=bool(control and control.pause_requested),
+            activity=None if control is None else control.activity,
+            mean_step_s=self.runner.mean_step_s, unrecorded=dict(self._unrecorded),
+            estop_latched=self.estop.engaged,
+            manual=self._manual_commands[0] if self._manual_commands else None)
 
     def _live(self, record: TrialRecord) -> LiveFacts:
         """What the manager knows of a trial beyond its record."""
-        unrecorded = None
-        kept = self._unrecorded.get(record.id)
-        if kept is not None:
-            with contextlib.suppress(InvalidTransition):
-                unrecorded = (next_state(record.state, kept[0]).value, kept[1])
-        control = self._control_for(record.id)
-        return LiveFacts(pause_requested=bool(control and control.pause_requested),
-                         activity=None if control is None else control.activity,
-                         mean_step_s=self.runner.mean_step_s, unrecorded=unrecorded)
+        return live_facts(self.live_snapshot(), record)
 
     def queue(self) -> list[QueueEntry]:
         """Every trial waiting to run, in the order they would run: queued ones first, then the
         held ones (paused before they started; each needs a resume), with why they wait."""
-        active = self._active.trial_id if self._active is not None else None
-        paused_campaigns = {c.id for c in self.store.campaigns()
-                            if c.state == TrialState.PAUSED}
-        waiting = [t for t in self.store.trials(states=[TrialState.QUEUED, TrialState.PAUSED])
-                   if t.id != active and (t.state == TrialState.QUEUED or t.started_at is None)]
-        runnable = [t for t in waiting if t.state == TrialState.QUEUED
-                    and t.campaign_id not in paused_campaigns]
-        # Positions by id: a 1000-trial campaign must not cost a million comparisons per call.
-        positions = {t.id: n for n, t in enumerate(runnable, start=1)}
-        held = [t for t in waiting if t.id not in positions]
-        out: list[QueueEntry] = []
-        for t in [*runnable, *held]:
-            position = positions.get(t.id)
-            why = waiting_for(t, position, paused_campaigns=paused_campaigns, active=active,
-                              estop_latched=self.estop.engaged,
-                              manual=self._manual_commands[0] if self._manual_commands
-                              else None)
-            out.append(queue_entry(t, position, why))
-        return out
+        return queue_of(self.live_snapshot(), self.store.campaigns(),
+                        self.store.trials(states=WAITING_STATES))
 
     def queue_counts(self) -> QueueCounts:
         """How many trials :meth:`queue` lists, and how many of them are held, counted by the
@@ -587,26 +569,43 @@ class TrialManager:
         completes and is announced even if the caller is cancelled (a client gone away).
         """
         self.estop.check("campaign start")
-        expanded = await asyncio.to_thread(expand_campaign, spec)
-        if expanded.needs_slide:
-            self._check_slide(f"depths {spec.depths!r}")
-        self.estop.check("campaign start")  # it may have latched while the spec expanded
-        creation = asyncio.create_task(self._write_campaign(expanded),
-                                       name="trials-create-campaign")
-        self._creations.add(creation)
-        creation.add_done_callback(self._creations.discard)
+        # A STOP (even one reset at once) while it is created off the loop must hold it.
+        engagements = self.estop.engagements
+        # Its write commits in a worker thread, at any instant of the loop's: a manual command
+        # admitted meanwhile would run while the campaign is queued (issue 12, item 12).
+        self._campaigns_arriving += 1
+        try:
+            expanded = await asyncio.to_thread(expand_campaign, spec)
+            if expanded.needs_slide:
+                self._check_slide(f"depths {spec.depths!r}")
+            self.estop.check("campaign start")  # it may have latched while the spec expanded
+            creation = asyncio.create_task(self._write_campaign(expanded, engagements),
+                                           name="trials-create-campaign")
+            self._creations.add(creation)
+            creation.add_done_callback(self._creations.discard)
+            creation.add_done_callback(self._campaign_arrived)
+        except BaseException:
+            self._campaigns_arriving -= 1
+            raise
         record = await asyncio.shield(creation)
         return await asyncio.to_thread(self._campaign_view_read, record.id,
                                        self.runner.mean_step_s)
 
-    async def _write_campaign(self, expanded: ExpandedCampaign) -> CampaignRecord:
+    def _campaign_arrived(self, _: asyncio.Task[CampaignRecord]) -> None:
+        """Written and announced (or failed): the rig is the queue's again to judge."""
+        self._campaigns_arriving -= 1
+
+    async def _write_campaign(self, expanded: ExpandedCampaign, engagements: int
+                              ) -> CampaignRecord:
         ids = await asyncio.to_thread(self.store.create_campaign_with_trials, expanded.spec_json,
                                       label=expanded.label, trials=expanded.drafts)
-        return self._campaign_queued(*ids)
+        return self._campaign_queued(*ids, engagements=engagements)
 
-    def _campaign_queued(self, campaign_id: int, trial_ids: list[int]) -> CampaignRecord:
+    def _campaign_queued(self, campaign_id: int, trial_ids: list[int], *,
+                         engagements: int | None = None) -> CampaignRecord:
         """Announce a campaign just written (its trials queued), on the loop; a latch that
-        engaged while it was written holds it as the e-stop holds every queued campaign."""
+        engaged while it was written (since ``engagements``, even if reset since) holds it as
+        the e-stop holds every queued campaign."""
         if self.hub is not None:
             for trial_id in trial_ids:
                 self.hub.publish("trial.state", {
@@ -614,7 +613,8 @@ class TrialManager:
                     "event": "create", "campaign_id": campaign_id})
             self.hub.publish("campaign.state", {"campaign_id": campaign_id, "state": "queued",
                                                 "reason": "", "event": "create"})
-        engagement = self.estop.engagement
+        engagement = (self.estop.engagement if engagements is None
+                      else self.estop.engaged_since(engagements))
         # The latch's own hold (_on_estop) may have found the campaign already: pause it once.
         if engagement is not None and self._campaign(campaign_id).state == TrialState.QUEUED:
             why = f"{REASON_PREFIX} ({engagement.describe()})"
@@ -724,10 +724,7 @@ class TrialManager:
         """:meth:`_campaign_view` in a worker thread, on a connection of its own: WAL lets it
         read beside the store's, so the loop's own store calls never wait for it."""
         with contextlib.closing(self.store.reader()) as conn:
-            record = read_campaign(conn, campaign_id)
-            if record is None:
-                raise UnknownCampaign(f"no campaign {campaign_id}")
-            return _view_of(record, read_campaign_trials(conn, campaign_id), mean_step_s)
+            return read_campaign_view(conn, campaign_id, mean_step_s)
 
     async def archive(self, campaign_id: int, out: Path) -> Path:
         """Write the campaign's zip archive to ``out`` (in a thread); returns its path."""
@@ -736,7 +733,4 @@ class TrialManager:
                                        created_at=time.time())
 
 
-def _view_of(record: CampaignRecord, listed: list[TrialRecord],
-             mean_step_s: float | None) -> CampaignView:
-    counted = [t for t in listed if not stopped_by_estop(t)]  # each re-run in its place
-    return campaign_view(record, listed, counted, mean_step_s)
+_view_of = campaign_view_of
