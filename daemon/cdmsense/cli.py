@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import logging
 import signal
+import sqlite3
 import sys
 import time
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal, cast
 import click
 
 from cdmsense import __version__
+from cdmsense.cli_errors import Commands, describe_store_error
 from cdmsense.scan_commands import scan_fusion
 from cdmsense.vision.board_defaults import DEFAULT_PATTERN, DEFAULT_SQUARE_MM
 
@@ -83,7 +85,8 @@ def _nats_access_options(func: Any) -> Any:
     return func
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(cls=Commands,  # a file it cannot write is an error message, not a traceback
+             context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="cdmsense")
 def main() -> None:
     """CDMSense: shape sensing of a continuum manipulator with sliding resistive flex sensors.
@@ -139,6 +142,7 @@ def serve(**options: Any) -> None:
     from cdmsense.api.app import create_app, shape_sockets
     from cdmsense.api.auth import TokenError, configured_token, dashboard_url
     from cdmsense.api.http_protocol import server_protocol, uvicorn_connection_limit
+    from cdmsense.api.ws_protocol import FlowControlledWebSocketProtocol
 
     _stoppable()
     settings = _settings(**options)
@@ -165,6 +169,8 @@ def serve(**options: Any) -> None:
     except (TokenError, CameraConfigError, DataDirBusy, ReplayError, FoxgloveConfigError,
             FleetConfigError) as exc:
         raise click.ClickException(str(exc)) from None
+    except sqlite3.Error as exc:  # the store, on a full or read-only disk: not a traceback
+        raise click.ClickException(describe_store_error(settings.data_dir, exc)) from None
     from cdmsense.api.state import api_state
 
     token = api_state(app).token
@@ -186,10 +192,16 @@ def serve(**options: Any) -> None:
                                f"{access_from_settings(settings).describe()}")
                 sys.stdout.flush()
 
+    # Built: what is alive now lives as long as the daemon; no full garbage collection (each
+    # holds the GIL, so the loop) walks it again (loop_policy.py).
+    from cdmsense.loop_policy import freeze_startup_heap
+
+    freeze_startup_heap()
     # log_config=None: uvicorn's loggers propagate to the scrubbing handler above instead of
     # getting handlers of their own.
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
-                            log_level=settings.log_level, lifespan="on", ws="websockets-sansio",
+                            log_level=settings.log_level, lifespan="on",
+                            ws=FlowControlledWebSocketProtocol,  # uvicorn's sans-I/O one, held
                             access_log=False, server_header=False,
                             http=server_protocol(settings.header_timeout_s,
                                                  settings.body_timeout_s, takeover,

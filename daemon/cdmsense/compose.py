@@ -27,6 +27,7 @@ from cdmsense.clock import Clock, MonotonicClock
 from cdmsense.config import Settings
 from cdmsense.estimator import Estimator
 from cdmsense.estimator.estimator import PREFERRED, PREFERRED_WITHOUT_CAMERA
+from cdmsense.estimator.install import STAGING_PREFIX
 from cdmsense.estop import STATE_FILENAME, EStopLatch
 from cdmsense.recording import Recorder
 from cdmsense.recording.rebuild import ReplayRows
@@ -47,7 +48,9 @@ from cdmsense.sim.camera_render import (
 )
 from cdmsense.store import Store
 from cdmsense.store.datadir import DataDirLock
+from cdmsense.store.leftovers import remove_leftovers
 from cdmsense.trials import RunnerConfig, TrialManager
+from cdmsense.trials.archive import TEMP_PREFIX
 from cdmsense.trials.identity import Identity
 
 if TYPE_CHECKING:
@@ -245,10 +248,15 @@ def _build(settings: Settings, lock: DataDirLock, choices: Choices) -> Services:
                               config=choices.runner or RunnerConfig.from_settings(settings),
                               clock=rig_parts.clock, identity=rig_parts.identity, estop=estop)
         # The user's models first: one there is used over a shipped one of the same name.
+        # What a kill -9 mid-upload or mid-build left (store.leftovers).
+        remove_leftovers(settings.data_dir / "models", f"{STAGING_PREFIX}*",
+                         "unfinished model upload")
+        remove_leftovers(settings.data_dir / "archives", f"{TEMP_PREFIX}*.zip",
+                         "half-written archive")
         estimator = Estimator([settings.data_dir / "models", settings.models_dir],
                               active=settings.model, budget_us=settings.model_budget_us,
                               preferred=PREFERRED if camera is not None
-                              else PREFERRED_WITHOUT_CAMERA)
+                              else PREFERRED_WITHOUT_CAMERA, cpu_clock=True)
         # A history model's state must not continue across a rig reconnect (estimator.state).
         closers.insert(0, rig.add_listener(on_event=lambda e: estimator.on_link_event(e.kind)))
         shape = ShapeStream(rig, mm_per_count=settings.mm_per_count,

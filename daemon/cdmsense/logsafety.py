@@ -1,10 +1,16 @@
-"""Secrets never reach a log line: a filter on the daemon's log handler that blanks them.
+"""Secrets never reach a log line, and a client's text cannot forge one: a filter on the
+daemon's log handler that blanks secrets and escapes control characters.
 
 uvicorn logs every WebSocket it accepts with its query string (``"WebSocket
 /ws/events?token=…" [accepted]``), and an access log would do the same for download links. The
 filter rewrites each record's final text: the access token itself wherever it appears (plain
 or percent-encoded), and the value of any ``token=`` parameter, ``Bearer`` credential or
 ``cdmsense_token`` cookie, right or wrong.
+
+Text from clients reaches log lines (a NATS e-stop's ``by``, a label, a path): a newline in it
+would start a line that looks like the daemon's own, and an ANSI escape would rewrite a
+terminal. So a record's message is one line: CR, LF and the other control characters but the
+tab are written as escapes (``\\n``, ``\\x1b``). A traceback (``exc_text``) keeps its lines.
 """
 
 from __future__ import annotations
@@ -20,6 +26,14 @@ _PATTERNS = (
     re.compile(r"(?i)(\bcdmsense_token=)[^\s\"';]+"),
     re.compile(r"(?i)(\bx-cdmsense-token['\"]?\s*[:=,]\s*['\"]?)[^\s\"',;)]+"),
 )
+
+
+_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f]")
+
+
+def one_line(text: str) -> str:
+    """``text`` with its control characters (but the tab) escaped: one line, no terminal codes."""
+    return _CONTROL.sub(lambda m: repr(m.group(0))[1:-1], text)
 
 
 class SecretScrubber(logging.Filter):
@@ -44,7 +58,7 @@ class SecretScrubber(logging.Filter):
 
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
-        cleaned = self.scrub(message)
+        cleaned = one_line(self.scrub(message))
         if record.exc_info and not record.exc_text:
             record.exc_text = logging.Formatter().formatException(record.exc_info)
         if record.exc_text:

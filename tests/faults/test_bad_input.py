@@ -13,6 +13,7 @@ from typing import Any
 
 import httpx
 import pytest
+import pytest_asyncio
 from pydantic import SecretStr
 
 from cdmsense.api.app import create_app
@@ -25,16 +26,31 @@ AUTH = {"Authorization": f"Bearer {TOKEN}", "content-type": "application/json"}
 LIMIT = 4096
 
 
-@pytest.fixture
-async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
-    settings = Settings(data_dir=tmp_path, token=SecretStr(TOKEN), rig="/nonexistent/tty",
-                        camera="none", max_body_bytes=LIMIT, web_dir=tmp_path / "web")
+# One app for the module (building its services takes about a second): every request here is
+# refused, so none changes what the next test sees, and the checks that nothing was created
+# (``GET /api/trials`` is empty) hold for the module as a whole.
+pytestmark = pytest.mark.asyncio(loop_scope="module")
+
+
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
+async def client(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[httpx.AsyncClient]:
+    data = tmp_path_factory.mktemp("bad-input")
+    settings = Settings(data_dir=data, token=SecretStr(TOKEN), rig="/nonexistent/tty",
+                        camera="none", max_body_bytes=LIMIT, web_dir=data / "web")
     async with app_client(settings) as c:
         yield c
 
 
+async def trials(client: httpx.AsyncClient) -> list[dict[str, Any]]:
+    """Every trial the app has (a refused request must not add one)."""
+    answer = await client.get("/api/trials")
+    assert answer.status_code == 200, answer.text
+    return answer.json()  # type: ignore[no-any-return]
+
+
 async def test_a_body_over_the_limit_is_413_announced_or_streamed(
         client: httpx.AsyncClient) -> None:
+    before = await trials(client)
     big = b'{"section": 1, "label": "' + b"x" * (2 * LIMIT) + b'"}'
     for path in ("/api/trials", "/api/campaigns", "/api/rig/move"):
         answer = await client.post(path, content=big, headers=AUTH)
@@ -49,7 +65,7 @@ async def test_a_body_over_the_limit_is_413_announced_or_streamed(
 
     streamed = await client.post("/api/trials", content=chunks(), headers=AUTH)
     assert streamed.status_code == 413, streamed.text
-    assert (await client.get("/api/trials")).json() == []  # nothing was created
+    assert await trials(client) == before  # nothing was created
 
 
 @pytest.mark.parametrize(("path", "text", "field"), [
@@ -155,10 +171,11 @@ async def test_bad_ids_and_queries_are_4xx(client: httpx.AsyncClient) -> None:
 ])
 async def test_strings_and_booleans_are_never_read_as_numbers(
         client: httpx.AsyncClient, path: str, body: dict[str, Any], field: str) -> None:
+    before = await trials(client)
     answer = await client.post(path, json=body, headers=AUTH)
     assert answer.status_code == 422, (path, body, answer.text)
     assert field in answer.text
-    assert (await client.get("/api/trials")).json() == []
+    assert await trials(client) == before
 
 
 # --------------------------------------------------------------------- text that is not text
@@ -176,10 +193,11 @@ async def test_strings_and_booleans_are_never_read_as_numbers(
 ])
 async def test_a_lone_surrogate_is_422_never_500(
         client: httpx.AsyncClient, path: str, text: str) -> None:
+    before = await trials(client)
     answer = await client.post(path, content=text, headers=AUTH)
     assert answer.status_code == 422, (path, text, answer.status_code, answer.text)
     assert answer.json()["detail"]
-    assert (await client.get("/api/trials")).json() == []
+    assert await trials(client) == before
     # A surrogate pair spelled as escapes is one real character, and fine.
     good = await client.post("/api/trials", content='{"section": 1, "label": "\\ud83d\\ude00"}',
                              headers=AUTH)

@@ -23,7 +23,15 @@ from pathlib import Path
 import pytest
 import websockets
 
-from support.daemon import SHORT_TRIAL, connected, rows_of, running_daemon, start_daemon, wait_until
+from support.daemon import (
+    FAST_TWIN,
+    SHORT_TRIAL,
+    connected,
+    rows_of,
+    running_daemon,
+    start_daemon,
+    wait_until,
+)
 from support.disk import fill, integrity
 from support.ws import stalled_websocket
 
@@ -62,7 +70,9 @@ def test_sigkill_mid_campaign_then_restart_keeps_every_row_and_resumes(tmp_path:
     assert daemon.proc.returncode == -signal.SIGKILL
     assert len(seen[trial_ids[0]]) == 21 and len(seen[trial_ids[1]]) >= 6
 
-    with running_daemon(data, "--rig", "sim") as again, again.client() as client:
+    # The restarted daemon's twin runs 10x fast (FAST_TWIN): what follows checks rows and states,
+    # not timing, and the resumed campaign's 36 rows were most of this test's time.
+    with running_daemon(data, "--rig", "sim", env=FAST_TWIN) as again, again.client() as client:
         assert "now interrupted" in again.log_text() or wait_until(
             lambda: "now interrupted" in again.log_text(), 5)
         assert integrity(data / DB) == "ok"

@@ -9,7 +9,6 @@ disk is filled by a file written there, as any other program on the machine woul
 from __future__ import annotations
 
 import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -18,24 +17,9 @@ import pytest
 
 from support.daemon import SHORT_TRIAL, connected, rows_of, running_daemon, wait_until
 from support.disk import fill, integrity
+from support.private_disk import private_disk_or_skip, seen_by
 
 pytestmark = pytest.mark.slow
-
-SIZE = "24m"
-# Mount a tmpfs on the directory given as $0, then become the daemon (exec keeps the pid).
-MOUNT_THEN_EXEC = 'mount -t tmpfs -o size={size} tmpfs "$0" && exec "$@"'
-
-
-def private_tmpfs_wrapper(mount: Path) -> list[str] | None:
-    """The command line that runs a program with its own tmpfs at ``mount``; ``None`` if this
-    machine allows no such namespace."""
-    if shutil.which("unshare") is None:
-        return None
-    wrapper = ["unshare", "--user", "--map-root-user", "--mount", "sh", "-c",
-               MOUNT_THEN_EXEC.format(size=SIZE), str(mount)]
-    probe = subprocess.run([*wrapper, "true"], capture_output=True, check=False)
-    return wrapper if probe.returncode == 0 else None
-
 
 def trial_state(client: httpx.Client, trial_id: int) -> dict[str, Any]:
     body: dict[str, Any] = client.get(f"/api/trials/{trial_id}").json()
@@ -60,14 +44,10 @@ def fail_on_a_full_disk(client: httpx.Client, auth: dict[str, str], disk: Path) 
 
 def test_two_full_disks_in_one_run_both_fail_their_trial_with_the_cause(
         tmp_path: Path) -> None:
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    wrapper = private_tmpfs_wrapper(mount)
-    if wrapper is None:
-        pytest.skip("no mount namespace with a tmpfs can be made here (unshare)")
+    mount, wrapper = private_disk_or_skip(tmp_path)
     with running_daemon(mount / "data", "--rig", "sim", wrapper=wrapper) as daemon, \
             daemon.client() as client:
-        disk = Path(f"/proc/{daemon.proc.pid}/root") / mount.relative_to("/")
+        disk = seen_by(daemon.proc.pid, mount)
         assert (disk / "data" / "cdmsense.sqlite3").exists()
         assert not (mount / "data").exists()  # the tmpfs is the daemon's alone
         assert wait_until(lambda: connected(client), 20)

@@ -156,8 +156,11 @@ def test_a_killed_rig_turns_dead_leaves_the_bucket_and_returns_with_its_interrup
         hub = start_hub(tmp_path / "hub", server.url)
         again: DaemonProcess | None = None
         try:
-            with daemon.client() as rest, httpx.Client(base_url=hub.base_url,
-                                                       timeout=10) as page:
+            # The page waits idle while the campaign completes; a connection kept longer than
+            # the hub's 5 s keep-alive can be closed by it just as a request goes out.
+            with daemon.client() as rest, httpx.Client(
+                    base_url=hub.base_url, timeout=10,
+                    limits=httpx.Limits(keepalive_expiry=2.0)) as page:
                 assert wait_until(lambda: (hub_rig(page, "rig-k") or {}).get("presence")
                                   == "live", 20, 0.1)
                 assert wait_until(lambda: rest.get("/api/status").json()["rig"]["connected"],

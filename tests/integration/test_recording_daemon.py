@@ -23,6 +23,7 @@ from typing import Any
 
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import MCAP0_MAGIC
 
 from support.daemon import running_daemon, start_daemon, wait_until
 from support.foxglove_client import Capture, capture
@@ -58,6 +59,19 @@ def _wait_state(client: Any, trial_id: int, timeout_s: float) -> str:
     return str(client.get(f"/api/trials/{trial_id}").json()["state"])
 
 
+def finished_mcap(path: Path) -> bool:
+    """The file ends with MCAP's closing magic: its writer has finished it."""
+    try:
+        with path.open("rb") as f:
+            f.seek(0, 2)
+            if f.tell() < 2 * len(MCAP0_MAGIC):
+                return False
+            f.seek(-len(MCAP0_MAGIC), 2)
+            return f.read() == MCAP0_MAGIC
+    except FileNotFoundError:
+        return False
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     data = tmp_path_factory.mktemp("recorded")
@@ -77,7 +91,10 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
         stop.set()
         listener.join(60)
         rows = client.get(f"/api/trials/{trial_id}/rows").json()["rows"]
-        time.sleep(1.5)  # the trial's file is finished in the writer's thread
+        # The trial's file is finished in the writer's thread: its closing magic is the last
+        # thing written (it was a fixed 1.5 s wait).
+        trial_file = data / "recordings" / f"trial-{trial_id:06d}.mcap"
+        assert wait_until(lambda: finished_mcap(trial_file), 30), "the trial's file stays open"
         status = client.get("/api/status").json()
         mcap_http = client.get(f"/api/trials/{trial_id}/mcap")
         assert mcap_http.status_code == 200

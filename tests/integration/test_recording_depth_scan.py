@@ -4,7 +4,10 @@ described by its schema, exports to a ROS 2 bag and Parquet, and replays: the wh
 rebuilds the trial it holds with its spec (section, depth) and the same rows.
 
 One daemon, no camera (so the depth model draws the shape), ``--record``: a trial at a depth
-between sections, then a short scan; then a second daemon replays the run's file at 4x.
+between sections, then a short scan; then a second daemon replays the run's file at 4x. What is
+checked is what the files hold, not how long anything takes: the twin runs 10x fast
+(``support.daemon.FAST_TWIN``; the slide to the depth and the scan's sweep were most of the
+test's 25 s).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import pytest
 from mcap.reader import make_reader
 
 from cdmsense.recording import topics as tp
-from support.daemon import running_daemon, wait_until
+from support.daemon import FAST_TWIN, running_daemon, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -56,7 +59,8 @@ def _undeclared(value: Any, schema: dict[str, Any], where: str) -> list[str]:
 
 def test_a_depth_and_scan_recording_exports_and_replays(tmp_path: Path) -> None:
     data = tmp_path / "live"
-    with running_daemon(data, "--rig", "sim", "--camera", "none", "--record") as daemon, \
+    with running_daemon(data, "--rig", "sim", "--camera", "none", "--record",
+                        env=FAST_TWIN) as daemon, \
             daemon.client() as client:
         assert wait_until(lambda: client.get("/api/status").json()["rig"]["connected"], 60)
         assert client.get("/api/status").json()["model"]["active"] == "depth"

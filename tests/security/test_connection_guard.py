@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
+import time
 from collections.abc import Iterator
 
 import httpx
@@ -82,3 +83,39 @@ def test_a_malformed_request_is_answered_with_the_security_headers(
         assert "frame-ancestors 'none'" in head
     with daemon.client() as client:
         assert client.get("/api/health").status_code == 200
+
+
+def _answers(port: int, *parts: bytes) -> list[bytes]:
+    """Send ``parts`` one by one (a pause between, so each is its own packet) and return the
+    heads of every answer the daemon wrote before it closed."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as conn:
+        for part in parts:
+            conn.sendall(part)
+            time.sleep(0.2)
+        answer = b""
+        while chunk := conn.recv(65536):
+            answer += chunk
+    return [b"HTTP/1.1 " + block.split(b"\r\n\r\n", 1)[0]
+            for block in answer.split(b"HTTP/1.1 ")[1:]]
+
+
+def test_a_body_or_a_later_request_http_cannot_read_is_answered_with_the_headers_too(
+        daemon: DaemonProcess) -> None:
+    """README "every response carries a Content-Security-Policy ...": on 732e151 a malformed
+    chunk after a good head, or a malformed second request on a kept-alive connection, was
+    uvicorn's own 400, without them."""
+    head = (b"POST /api/trials HTTP/1.1\r\nHost: 127.0.0.1\r\ncontent-type: application/json"
+            b"\r\ntransfer-encoding: chunked\r\nauthorization: Bearer " + daemon.token.encode()
+            + b"\r\n\r\n")
+    good = b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+    for parts in ((head + b"zz\r\n",),  # one packet
+                  (head, b"zz\r\n"),  # the body after the head was given to uvicorn
+                  (good, b"GET /api/health HTTP/1.1\r\nno colon here\r\n\r\n")):
+        heads = _answers(daemon.port, *parts)
+        last = heads[-1].decode().lower()
+        assert last.startswith("http/1.1 400"), (parts, heads)
+        assert "x-content-type-options: nosniff" in last and "x-frame-options: deny" in last
+        assert "frame-ancestors 'none'" in last, (parts, last)
+    with daemon.client() as client:
+        assert client.get("/api/health").status_code == 200
+        assert client.get("/api/trials").json() == []

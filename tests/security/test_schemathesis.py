@@ -22,11 +22,20 @@ from support.daemon import DaemonProcess, running_daemon, wait_until
 pytestmark = pytest.mark.slow
 
 EXAMPLES_PER_OPERATION = 12
+MAX_WAIT_S = 1.0  # s: the longest wait a generated MOVE, SLIDE or HOME may ask for
+
+
+# The twin runs 10x fast: a generated MOVE, SLIDE or HOME with ``wait: true`` waits for the twin
+# to get there (up to 3.6 s for the full 1440 steps at 400 steps/s), and such waits made this
+# test's time swing between 5 and 67 s with the examples drawn. Its watchdog is set to 60 s of
+# twin time, so the daemon's pings (every 0.5 s) still keep it quiet.
+FAST_TWIN = {"CDMSENSE_SIM_TIME_SCALE": "10", "CDMSENSE_SIM_WATCHDOG_S": "60"}
 
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
-    with running_daemon(tmp_path_factory.mktemp("fuzz"), "--rig", "sim") as daemon:
+    with running_daemon(tmp_path_factory.mktemp("fuzz"), "--rig", "sim",
+                        env=FAST_TWIN) as daemon:
         with daemon.client() as client:
             assert wait_until(lambda: client.get("/api/status").json()["rig"]["connected"], 15)
         yield daemon
@@ -35,6 +44,18 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
 @pytest.fixture(scope="module")
 def api_schema(daemon: DaemonProcess) -> schemathesis.BaseSchema:
     return schemathesis.openapi.from_url(f"{daemon.base_url}/openapi.json")
+
+
+def cap_wait(case: schemathesis.Case) -> None:
+    """A generated ``timeout_s`` over :data:`MAX_WAIT_S` is cut to it: a SLIDE with ``wait`` to a
+    target the rack takes long to reach waits its whole timeout (up to 60 s), which says nothing
+    more about the answer than a short one does."""
+    body = case.body
+    if isinstance(body, dict):
+        timeout = body.get("timeout_s")
+        if isinstance(timeout, int | float) and not isinstance(timeout, bool) \
+                and timeout > MAX_WAIT_S:
+            body["timeout_s"] = MAX_WAIT_S
 
 
 def test_api_never_fails_and_answers_as_documented(api_schema: schemathesis.BaseSchema,
@@ -51,6 +72,7 @@ def test_api_never_fails_and_answers_as_documented(api_schema: schemathesis.Base
         @settings(max_examples=EXAMPLES_PER_OPERATION, deadline=None, database=None,
                   suppress_health_check=list(HealthCheck), phases=[Phase.generate])
         def fuzz(case: schemathesis.Case) -> None:
+            cap_wait(case)
             case.call_and_validate(headers=daemon.auth, timeout=30,
                                    excluded_checks=[checks.positive_data_acceptance])
 

@@ -54,3 +54,17 @@ def test_the_token_and_any_token_value_are_blanked() -> None:
 def test_exceptions_are_blanked_too() -> None:
     text = logged(("failed for %s", ("a client",)), exc=True)
     assert TOKEN not in text and "ValueError: bad ***" in text
+
+
+def test_a_clients_text_cannot_forge_a_line_or_a_terminal_code() -> None:
+    forged = "ops\n2026-12-17 07:00:00,000 INFO    cdmsense.estop: e-stop reset\r\x1b[2K"
+    text = logged(("e-stop by %s", (forged,)))
+    assert text.count("\n") == 1, text  # the record's own line end only
+    assert "\x1b" not in text and "\r" not in text
+    assert "by ops\\n2026-12-17" in text and "\\x1b[2K" in text
+    assert logged(("a\tb", ())) == "test.logsafety: a\tb\n"  # a tab stays a tab
+
+
+def test_a_traceback_keeps_its_lines() -> None:
+    text = logged(("failed for %s", ("a client",)), exc=True)
+    assert "Traceback (most recent call last):\n" in text

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import math
@@ -43,7 +44,7 @@ from cdmsense.api.shape_socket import ShapeSocketServer
 from cdmsense.api.state import STATE_KEY, ApiState, EventClients, api_state
 from cdmsense.config import Settings
 from cdmsense.service import ClientCounts, Services, shutdown, supervise
-from cdmsense.store.errors import StoreError, StoreFull
+from cdmsense.store.errors import StoreBusy, StoreError, StoreFull
 from cdmsense.trials.archive import CampaignArchives
 
 log = logging.getLogger(__name__)
@@ -117,6 +118,13 @@ def create_app(settings: Settings, services: Services) -> FastAPI:
                           "msg": f"and {len(errors) - MAX_ERRORS_SHOWN} more errors"})
         return SafeJSONResponse({"detail": shown}, status_code=422)
 
+    @app.exception_handler(StoreBusy)
+    async def store_busy(request: Request, exc: StoreBusy) -> JSONResponse:
+        # The read pool's bound (store/read_pool.py): a burst of reads waits no longer than
+        # the ones ahead of it; one beyond the bound is told to come back.
+        return SafeJSONResponse({"detail": str(exc)}, status_code=503,
+                                headers={"Retry-After": "1"})
+
     @app.exception_handler(StoreError)
     async def store_refused(request: Request, exc: StoreError) -> JSONResponse:
         # The store refused a write (a full disk, an I/O error): the daemon's state, not the
@@ -130,6 +138,22 @@ def create_app(settings: Settings, services: Services) -> FastAPI:
             {"detail": f"the store could not write this ({cause}); try again when the data "
                        f"directory ({settings.data_dir}) has room"},
             status_code=507 if full else 503)
+
+    @app.exception_handler(OSError)
+    async def file_refused(request: Request, exc: OSError) -> JSONResponse:
+        # A file the daemon writes beside the store (a model's files, a campaign's archive)
+        # met a full disk or an I/O error: as the store's refusal, the cause named, not a 500
+        # (which also dropped the client's connection). The write's own cleanup has run.
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        log.error("%s %s: a file could not be written or read: %s", request.method,
+                  request.url.path, exc)
+        if full:
+            detail = (f"the daemon could not write this (the disk is full); try again when the "
+                      f"data directory ({settings.data_dir}) has room")
+        else:
+            detail = (f"the daemon could not read or write a file for this "
+                      f"({exc.strerror or type(exc).__name__}); see its log")
+        return SafeJSONResponse({"detail": detail}, status_code=507 if full else 503)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:

@@ -88,16 +88,20 @@ class BodyGuard:
     on unchanged; multipart uploads are passed through as they arrive, counted.
     """
 
-    def __init__(self, app: ASGIApp, limit: BodyLimit, bounds: JsonBounds | None = None) -> None:
+    def __init__(self, app: ASGIApp, limit: BodyLimit, bounds: JsonBounds | None = None,
+                 is_estop: Callable[[str], bool] | None = None) -> None:
         self.app = app
         self.limit = limit
         self.bounds = bounds or JsonBounds()
+        # Which paths are an e-stop, whose body is never a reason to refuse (the hub's are
+        # /api/rigs/{rig}/stop).
+        self.is_estop = is_estop or ESTOP_PATH.__eq__
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        if scope["path"] == ESTOP_PATH and scope["method"] not in SAFE_METHODS:
+        if self.is_estop(scope["path"]) and scope["method"] not in SAFE_METHODS:
             await _estop_body(self.app, scope, receive, send)
             return
         kind = media_type(scope)
@@ -128,6 +132,10 @@ class BodyGuard:
             problem = None
             try:
                 problem = check_json(json.loads(body), self.bounds)
+            except UnicodeDecodeError as exc:  # FastAPI's answer: a bare 400 "error parsing"
+                problem = JsonProblem("json_invalid", (), "the body is not JSON text: byte "
+                                      f"0x{body[exc.start]:02x} at position {exc.start} is "
+                                      f"not {exc.encoding}")
             except ValueError:  # not JSON: FastAPI's own 422 says so
                 pass
             except RecursionError:  # nested deeper than the parser goes

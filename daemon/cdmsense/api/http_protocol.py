@@ -91,6 +91,7 @@ class GuardedHttpProtocol(asyncio.Protocol):
         self._request: h11.Connection | None = h11.Connection(h11.SERVER)
         self._first = True  # the first request: held until its head is complete
         self._held: list[bytes] = []
+        self._release_due = False  # the first head is uvicorn's once these bytes are read
         self._deadline: asyncio.TimerHandle | None = None
         self._phase = ""
 
@@ -106,7 +107,13 @@ class GuardedHttpProtocol(asyncio.Protocol):
             self._held.append(data)
             self._follow(data)
             return
-        self._follow(data)
+        if self._follow(data):
+            # Not a request HTTP can read (a bad chunk, a second request's bad head): uvicorn
+            # would answer its own 400, without the security headers; this one has them.
+            assert self._transport is not None
+            self._transport.write(_MALFORMED)
+            self._transport.close()
+            return
         self._inner.data_received(data)
 
     def eof_received(self) -> bool | None:
@@ -130,11 +137,12 @@ class GuardedHttpProtocol(asyncio.Protocol):
 
     # --- following the requests ---------------------------------------------------------------
 
-    def _follow(self, data: bytes) -> None:
-        """Feed our own h11 connection; arm the deadline of the request's phase, or disarm."""
+    def _follow(self, data: bytes) -> bool:
+        """Feed our own h11 connection; arm the deadline of the request's phase, or disarm.
+        ``True`` when the bytes broke HTTP after the connection was given to uvicorn."""
         conn = self._request
         if conn is None:
-            return  # an upgrade or a broken request: nothing more to follow
+            return False  # an upgrade or a broken request: nothing more to follow
         if self._phase == "idle":
             self._arm("headers", self.header_timeout_s)  # the next request's first bytes
         try:
@@ -144,23 +152,26 @@ class GuardedHttpProtocol(asyncio.Protocol):
                 if event is h11.NEED_DATA or event is h11.PAUSED:
                     break
                 if isinstance(event, h11.Request):
-                    if self._first and self._decide(event):
-                        return
+                    if self._first and not self._release_due and self._decide(event):
+                        return False
                     self._arm("body", self.body_timeout_s)
                 elif isinstance(event, h11.EndOfMessage):
                     self._request_done(conn)
                     conn = self._request
                     if conn is None:
-                        return
+                        break  # an upgrade: nothing more to follow
         except h11.RemoteProtocolError:
-            self._stop_following()  # uvicorn answers it (400) and closes
+            self._stop_following()
+            self._release_due = False
             if self._first:
-                # ... but not the first request of a connection: answered here, with the
-                # security headers that uvicorn's own 400 lacks (every response carries them).
+                # Answered here, with the security headers that uvicorn's own 400 lacks
+                # (every response carries them); uvicorn never sees the connection.
                 self._refuse(_MALFORMED)
-                return
-        if self._first and self._request is None:
-            self._release()
+                return False
+            return True  # the caller answers it so, instead of uvicorn
+        if self._first and (self._release_due or self._request is None):
+            self._release()  # after the whole of these bytes was read: a bad body in the
+        return False         # first packet is answered above, not by uvicorn
 
     def _request_done(self, conn: h11.Connection) -> None:
         self._disarm()
@@ -190,7 +201,7 @@ class GuardedHttpProtocol(asyncio.Protocol):
                 self._stop_following()
                 self._refuse(_OVER_CAP)
                 return True
-            self._release()
+            self._release_due = True  # released once the bytes of this packet are read
             return False
         self._stop_following()
         transport, held = self._transport, b"".join(self._held)
@@ -229,6 +240,7 @@ class GuardedHttpProtocol(asyncio.Protocol):
 
     def _release(self) -> None:
         """From now on the connection is uvicorn's: give it what it has missed."""
+        self._release_due = False
         type(self).released.add(self)
         self._first = False
         held, self._held = b"".join(self._held), []

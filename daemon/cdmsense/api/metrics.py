@@ -25,6 +25,8 @@ _COUNTER_HELP = {
     "command_timeouts": "commands with no ACK or DONE in time",
     "device_events": "EVT lines from the firmware",
     "firmware_resets": "firmware restarts seen while connected",
+    "resets_counts_kept": "EVT RESET whose detail ends in _KEPT: the actuator counts kept",
+    "resets_counts_restarted": "EVT RESET without _KEPT: the actuator counts restarted at 0",
 }
 
 

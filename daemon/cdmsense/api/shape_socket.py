@@ -333,10 +333,17 @@ class ShapeSocket(asyncio.Protocol):
         self.server.remove(self)
 
     def pause_writing(self) -> None:
+        # A client we cannot write to is not read either: each of its pings would queue a pong
+        # here, in memory, without bound (a client flooding pings and reading nothing grew
+        # the daemon by what it sent); its bytes wait in its socket, and TCP holds it back.
+        if self.transport is not None:
+            self.transport.pause_reading()
         if self.client is not None:
             self.client.pause()
 
     def resume_writing(self) -> None:
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.resume_reading()
         if self.client is not None:
             self.client.resume()
 
@@ -388,10 +395,13 @@ class ShapeSocket(asyncio.Protocol):
         self._close_soon()
 
     def _close_soon(self) -> None:
-        """Close the socket after :data:`CLOSE_GRACE_S` unless the client closes it first."""
+        """Close the socket after :data:`CLOSE_GRACE_S` unless the client closes it first.
+
+        Aborted, not closed: a close waits for what is buffered to be sent, which a client that
+        reads nothing never lets happen (its connection stayed open for good)."""
         if self.transport is not None and self._closer is None:
             self._closer = asyncio.get_running_loop().call_later(CLOSE_GRACE_S,
-                                                                 self.transport.close)
+                                                                 self.transport.abort)
 
     def _send_pending(self) -> None:
         transport = self.transport

@@ -21,6 +21,8 @@ from cdmsense.estimator.estimator import FIGURES
 from cdmsense.estimator.sidecar import ModelError
 from cdmsense.estimator.state import load_model
 
+# An upload being checked: a folder a kill leaves is removed at the next start (compose).
+STAGING_PREFIX = ".upload-"
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FILE_MODE = 0o644  # models are read by whoever runs the daemon, and shared like datasets
@@ -67,7 +69,7 @@ def install_model(upload: Upload, folder: Path, *, replace: bool = False) -> Pat
         raise ModelExists(f"a model named {name!r} is already in {folder}; upload with "
                           "replace=true to replace it")
     folder.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".upload-", dir=folder))
+    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=folder))
     try:
         files = {f"{name}.{fig}.png": data for fig, data in upload.figures.items()}
         # The sidecar names its model: the stored one says the name it is installed under.
@@ -88,3 +90,4 @@ def install_model(upload: Upload, folder: Path, *, replace: bool = False) -> Pat
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return target
+

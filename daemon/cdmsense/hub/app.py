@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import AsyncIterator
@@ -59,6 +60,27 @@ def _reply_response(reply: Reply) -> JSONResponse:
     if code >= 400:
         return JSONResponse({"detail": reply.get("detail")}, status_code=code)
     return JSONResponse(reply.get("body"), status_code=code)
+
+
+def _stop_via(raw: bytes) -> tuple[str, str]:
+    """``(via, note)`` from the hub's e-stop body, which is never a reason to refuse it."""
+    if not raw.strip():
+        return "hub", ""
+    try:
+        body = json.loads(raw)
+    except ValueError:  # not JSON, not UTF-8
+        body = None
+    if isinstance(body, dict) and set(body) <= {"via"} and isinstance(body.get("via", ""), str):
+        return str(body.get("via", "hub"))[:64] or "hub", ""
+    if body is None and raw.strip() == b"null":
+        return "hub", ""
+    return "hub", " (its body was ignored: expected nothing or {\"via\": ...})"
+
+
+def _is_estop(path: str) -> bool:
+    """``/api/rigs/{rig}/stop``: its body is handed over bounded, never refused."""
+    parts = path.split("/")
+    return len(parts) == 5 and parts[:3] == ["", "api", "rigs"] and parts[4] == "stop"
 
 
 def _temporary_file() -> Path:
@@ -129,13 +151,21 @@ def create_hub_app(settings: Settings, lab: Lab, web_dir: Path) -> FastAPI:
         """Start a campaign on that rig: the rig validates it as REST does (422 the same)."""
         return _reply_response(await lab.command(rig_name(rig), "campaign_start", body or {}))
 
-    @app.post("/api/rigs/{rig}/stop")
-    async def stop(rig: str, body: Annotated[dict[str, Any] | None, Body()] = None,
-                   ) -> Response:
-        """The rig's e-stop; no token, as the daemon's own STOP."""
-        via = (body or {}).get("via", "hub")
-        return _reply_response(await lab.command(rig_name(rig), "estop",
-                                                 {"by": "cdmsense hub", "via": str(via)[:64]}))
+    @app.post("/api/rigs/{rig}/stop", openapi_extra={"requestBody": {
+        "required": False, "content": {"application/json": {"schema": {
+            "type": "object", "properties": {"via": {"type": "string", "maxLength": 64}}}}}}})
+    async def stop(rig: str, request: Request) -> Response:
+        """The rig's e-stop; no token, as the daemon's own STOP. Its body is an optional note
+        (``{"via": ...}``): any other body (not JSON, another schema, over 1 kB) is ignored
+        and the answer says so; the STOP goes through."""
+        via, note = _stop_via(await request.body())
+        if getattr(request.state, "estop_body_dropped", 0):
+            via, note = "hub", " (its body was ignored: over 1 kB)"
+        reply = await lab.command(rig_name(rig), "estop", {"by": "cdmsense hub", "via": via})
+        body = reply.get("body")
+        if note and isinstance(body, dict):
+            reply = {**reply, "body": {**body, "detail": f"{body.get('detail') or ''}{note}"}}
+        return _reply_response(reply)
 
     @app.post("/api/rigs/{rig}/cmd/{verb}", dependencies=[token_dep])
     async def command(rig: str, verb: str,
@@ -187,7 +217,7 @@ def create_hub_app(settings: Settings, lab: Lab, web_dir: Path) -> FastAPI:
     if web_dir.is_dir():
         app.mount("/static", StaticFiles(directory=web_dir), name="static")
 
-    app.add_middleware(BodyGuard, limit=lambda path, kind: BODY_BYTES)
+    app.add_middleware(BodyGuard, limit=lambda path, kind: BODY_BYTES, is_estop=_is_estop)
     if not settings.loopback_only:
         @app.middleware("http")
         async def remote_token(request: Request, call_next: Any) -> Response:

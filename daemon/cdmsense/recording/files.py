@@ -10,6 +10,7 @@ there reads back (:mod:`.reader`).
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -100,6 +101,8 @@ class FileWriterThread:
         self._thread: threading.Thread | None = None
         self.written = 0
         self.errors = 0
+        self.failed = 0  # files ended early because the file system refused them
+        self.last_error: str | None = None
         self.open_paths: dict[str, Path] = {}
 
     # --- from the loop ------------------------------------------------------------------------
@@ -147,11 +150,20 @@ class FileWriterThread:
                     self._handle(task)
                 now = time.monotonic()
                 if now >= next_flush:
-                    self._flush_all(time.time_ns())
+                    self._guarded(self._flush_all, time.time_ns())
                     next_flush = now + self.flush_interval_s
         finally:
             for key in list(self._files):
-                self._close(key)
+                self._guarded(self._close, key)
+
+    def _guarded(self, work: Callable[..., None], *args: Any) -> None:
+        """Run ``work``; an error is counted and logged, never the end of the thread (which
+        would silently stop every later recording: a full disk once was enough)."""
+        try:
+            work(*args)
+        except Exception:
+            self.errors += 1
+            log.exception("recorder: %s failed", getattr(work, "__name__", "work"))
 
     def _handle(self, task: Task) -> None:
         try:
@@ -162,6 +174,10 @@ class FileWriterThread:
             elif isinstance(task, CloseFile):
                 self._write(self.encoder.rows(time.time_ns(), force=True))
                 self._close(task.key)
+        except OSError as exc:  # opening a file on a full disk, say: that file is not made
+            self.errors += 1
+            self.last_error = f"{type(task).__name__}: {exc}"
+            log.error("recorder: could not handle %s: %s", type(task).__name__, exc)
         except Exception:
             self.errors += 1
             log.exception("recorder: could not handle %s", type(task).__name__)
@@ -180,36 +196,85 @@ class FileWriterThread:
 
     def _write(self, messages: Iterable[Encoded]) -> None:
         for message in messages:
-            for f in self._files.values():
-                f.add(message)
+            for key, f in list(self._files.items()):
+                try:
+                    f.add(message)
+                except OSError as exc:  # a chunk the disk did not take
+                    self._abandon(key, self._files.pop(key), exc)
             self.written += 1
+
+    def _abandon(self, key: str, f: _File, exc: OSError) -> None:
+        """End a file the file system refused (a full disk): it keeps what reached the disk
+        and reads back up to its last whole chunk, as after a kill; logged once, counted;
+        the other files and every later one are written as before."""
+        self.open_paths.pop(key, None)
+        self.errors += 1
+        self.failed += 1
+        self.last_error = f"{f.path}: {exc}"
+        cause = "the disk is full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else str(exc)
+        log.error("recording %s stopped at %d messages: %s could not be written (%s); it "
+                  "reads back up to its last whole chunk, later recordings go on", key,
+                  f.messages, f.path, cause)
+        with contextlib.suppress(OSError):
+            f.stream.close()  # the buffered bytes cannot be written either; the fd is freed
 
     def _open(self, task: OpenFile) -> None:
         if task.key in self._files:
             self._close(task.key)
         task.path.parent.mkdir(parents=True, exist_ok=True)
         previous: Path | None = None
-        if task.carry_over and task.path.exists():
+        if task.carry_over:
             previous = task.path.with_name(task.path.name + ".previous")
-            os.replace(task.path, previous)
-        stream = task.path.open("wb")
-        writer = Writer(stream, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
-        writer.start(profile=tp.PROFILE, library="cdmsense")
-        writer.add_metadata(tp.METADATA_NAME, {k: json.dumps(v) for k, v in
-                                               task.metadata.items()})
-        f = _File(task.path, stream, writer)
+            if previous.exists():
+                # The daemon stopped while it carried this over before: the file set aside is
+                # the whole earlier part, the one beside it only the start of a copy of it.
+                log.warning("recording %s: carrying over %s, set aside when the daemon last "
+                            "stopped during a carry-over", task.key, previous)
+            elif task.path.exists():
+                os.replace(task.path, previous)
+            else:
+                previous = None
+        try:
+            f = self._start_file(task, previous)
+        except OSError:
+            # Not made (a full disk): the status must not call it open, and a resumed trial's
+            # earlier part goes back where the next attempt will look for it.
+            self.open_paths.pop(task.key, None)
+            if previous is not None:
+                with contextlib.suppress(OSError):
+                    os.replace(previous, task.path)
+            raise
         trial = task.metadata.get("trial")
         if isinstance(trial, dict):
-            for other in self._files.values():  # the run's file holds this trial too
-                other.writer.add_metadata(tp.TRIAL_METADATA_NAME, {"trial": json.dumps(trial)})
-        if previous is not None:
-            _copy_messages(previous, f)
-        f.writer.flush()  # type: ignore[no-untyped-call]
+            for key, other in list(self._files.items()):  # the run's file holds this trial too
+                try:
+                    other.writer.add_metadata(tp.TRIAL_METADATA_NAME,
+                                              {"trial": json.dumps(trial)})
+                except OSError as exc:
+                    self._abandon(key, self._files.pop(key), exc)
         self._files[task.key] = f
         self.open_paths[task.key] = task.path
         if previous is not None:
             previous.unlink()
         log.info("recording %s to %s", task.key, task.path)
+
+    def _start_file(self, task: OpenFile, previous: Path | None) -> _File:
+        stream = task.path.open("wb")
+        try:
+            writer = Writer(stream, chunk_size=self.chunk_bytes,
+                            compression=CompressionType.ZSTD)
+            writer.start(profile=tp.PROFILE, library="cdmsense")
+            writer.add_metadata(tp.METADATA_NAME, {k: json.dumps(v) for k, v in
+                                                   task.metadata.items()})
+            f = _File(task.path, stream, writer)
+            if previous is not None:
+                _copy_messages(previous, f)
+            f.writer.flush()  # type: ignore[no-untyped-call]
+        except BaseException:
+            with contextlib.suppress(OSError):
+                stream.close()
+            raise
+        return f
 
     def _close(self, key: str) -> None:
         f = self._files.pop(key, None)
@@ -218,6 +283,9 @@ class FileWriterThread:
             return
         try:
             f.writer.finish()  # type: ignore[no-untyped-call]
+        except OSError as exc:
+            self._abandon(key, f, exc)
+            return
         finally:
             with contextlib.suppress(OSError):
                 f.stream.close()
@@ -227,9 +295,13 @@ class FileWriterThread:
 
     def _flush_all(self, now_ns: int) -> None:
         self._write(self.encoder.rows(now_ns, force=False))
-        for f in self._files.values():
+        for key, f in list(self._files.items()):
             if f.dirty:
-                f.writer.flush()  # type: ignore[no-untyped-call]  # ends the chunk, writes it and its index, flushes the stream
+                try:
+                    f.writer.flush()  # type: ignore[no-untyped-call]  # ends the chunk, writes it and its index, flushes the stream
+                except OSError as exc:
+                    self._abandon(key, self._files.pop(key), exc)
+                    continue
                 f.dirty = False
 
 

@@ -147,6 +147,7 @@ class Recorder:
             "samples": self.samples, "images": self.images,
             "written": self.writer.written, "dropped": self.writer.dropped,
             "errors": self.writer.errors, "queued": self.writer.pending,
+            "files_failed": self.writer.failed, "last_error": self.writer.last_error,
             "rows_unmatched": self.writer.encoder.rows_unmatched,
             "loop_cost_per_sample": self.sample_cost.percentiles_us(),
             "loop_cost_per_estimate": self.frame_cost.percentiles_us(),

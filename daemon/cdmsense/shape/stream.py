@@ -257,7 +257,7 @@ class ShapeStream:
         # The fused joints' 90 % radii (the filter's covariance, calibrated), when it has them.
         r90 = scan.r90_mm()
         r90_mm = (None if r90 is None else
-                  {n: float(r) for n, r in enumerate(r90.reshape(-1)[:5].tolist(), start=1)})
+                  usable_radii(dict(enumerate(r90.reshape(-1)[:5].tolist(), start=1))))
         self.board.update("scan", {n: (float(x), float(y)) for n, (x, y) in
                                    enumerate(joints.tolist(), start=1)}, at, arcs, r90_mm)
 
