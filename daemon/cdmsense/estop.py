@@ -30,9 +30,11 @@ log = logging.getLogger(__name__)
 # rest: POST /api/rig/stop; dashboard: the same, from the dashboard's button or Esc key;
 # firmware: the rig reported an e-stop (its button, a driver fault, a STOP from elsewhere);
 # watchdog: the firmware stopped because the host fell silent; daemon: the daemon itself;
-# nats: the lab's cdm.<rig>.cmd.estop (the hub's STOP, docs/fleet.md).
-Source = Literal["rest", "dashboard", "firmware", "watchdog", "daemon", "nats"]
-SOURCES: tuple[Source, ...] = ("rest", "dashboard", "firmware", "watchdog", "daemon", "nats")
+# nats: the lab's cdm.<rig>.cmd.estop (the hub's STOP, docs/fleet.md); restart: the rig restarted
+# without keeping its actuator counts while the tendons were pulled (rig/reset_watch.py).
+Source = Literal["rest", "dashboard", "firmware", "watchdog", "daemon", "nats", "restart"]
+SOURCES: tuple[Source, ...] = ("rest", "dashboard", "firmware", "watchdog", "daemon", "nats",
+                               "restart")
 # Every reason a trial ends for because of the latch starts with this (campaigns look for it).
 REASON_PREFIX = "e-stop"
 STATE_FILENAME = "estop.json"
@@ -83,6 +85,7 @@ class EStopLatch:
     def __init__(self, path: Path | None = None) -> None:
         self.path = path
         self._engagement: Engagement | None = None
+        self._latest: Engagement | None = None  # kept after a reset (engaged_since)
         self._last_reset: Reset | None = None
         self._listeners: list[Listener] = []
         self.engaged_total: dict[Source, int] = dict.fromkeys(SOURCES, 0)
@@ -100,6 +103,20 @@ class EStopLatch:
     @property
     def engagement(self) -> Engagement | None:
         return self._engagement
+
+    @property
+    def engagements(self) -> int:
+        """How many times it has latched since the daemon started (a reset does not undo one)."""
+        return sum(self.engaged_total.values())
+
+    def engaged_since(self, engagements: int) -> Engagement | None:
+        """The engagement in force, or else the latest one since :attr:`engagements` was
+        ``engagements``, even if reset meanwhile: work begun before a STOP (a campaign being
+        created off the loop) is held by it, although the operator reset the latch before the
+        work landed."""
+        if self._engagement is not None:
+            return self._engagement
+        return self._latest if self.engagements != engagements else None
 
     def refusal(self) -> str | None:
         """Why motion is refused now (the latch named, and how to clear it); ``None`` if not."""
@@ -143,7 +160,7 @@ class EStopLatch:
             self.repeats_total += 1
             return False
         engagement = Engagement(source, detail, by=by, via=via)
-        self._engagement = engagement
+        self._engagement = self._latest = engagement
         self.engaged_total[source] += 1
         log.warning("E-STOP latched: %s", engagement.describe())
         self._save()
@@ -183,7 +200,12 @@ class EStopLatch:
     # --- persistence --------------------------------------------------------------------------
 
     def _load(self) -> None:
-        if self.path is None or not self.path.exists():
+        if self.path is None:
+            return
+        if not self.path.exists():
+            # Made now, while there is room: a disk that fills up later can still take the
+            # latch's state, written over this file's own block (_save).
+            self._save()
             return
         try:
             data = json.loads(self.path.read_text())
@@ -209,13 +231,24 @@ class EStopLatch:
         payload = {"engagement": None if self._engagement is None else asdict(self._engagement)}
         tmp = self.path.with_name(self.path.name + ".tmp")
         # A few hundred bytes, written only on engage and reset: cheap enough for the loop.
+        text = json.dumps(payload)
         try:
-            tmp.write_text(json.dumps(payload))
+            tmp.write_text(text)
             os.replace(tmp, self.path)
         except OSError as exc:
-            log.error("e-stop: could not save the latch state to %s: %s", self.path, exc)
             with contextlib.suppress(OSError):
                 tmp.unlink()
+            try:
+                # A full disk has no block for a new file: the old one's is written over. Not
+                # atomic, but a torn file reads as latched (_load), the safe side.
+                with self.path.open("r+", encoding="utf-8") as f:
+                    f.write(text)
+                    f.truncate()
+            except OSError:
+                log.error("e-stop: could not save the latch state to %s: %s", self.path, exc)
+            else:
+                log.warning("e-stop: the latch state was written over %s in place (%s)",
+                            self.path, exc)
 
 
 def cause_of_device_event(detail: str) -> tuple[Source, str] | None:

@@ -39,6 +39,10 @@ EventKind = Literal["ESTOP", "WATCHDOG", "LIMIT", "RESET", "HOME"]
 EVENT_KINDS: frozenset[str] = frozenset({"ESTOP", "WATCHDOG", "LIMIT", "RESET", "HOME"})
 # A SLIDE target's wire bound, encoder counts: as the rig firmware's (config.h); the channel's
 # ends, not this bound, stop a rack (``EVT LIMIT``), wherever the encoders were zeroed.
+# The reason of the ACK that refuses a MOVE, SLIDE or HOME after a restart that lost the counts,
+# before the host's ARM (or HELLO request): the firmware says it restarted, whether or not its
+# HELLO and EVT RESET were heard.
+UNARMED_REASON = "unarmed"
 MIN_RACK_COUNT = -20000
 MAX_RACK_COUNT = 20000
 
@@ -175,7 +179,16 @@ class Ping:
     id: int
 
 
-HostMessage = HelloRequest | Move | Stop | Zero | Rate | Slide | Home | Ping
+@dataclass(frozen=True, slots=True)
+class Arm:
+    """Only with the ``arm`` capability: the host has heard the rig's restart and decided on it;
+    after a restart that lost its counts the firmware refuses MOVE, SLIDE and HOME
+    (``ACK id,ERR,unarmed``) until this (or a HELLO request) comes."""
+
+    id: int
+
+
+HostMessage = HelloRequest | Move | Stop | Zero | Rate | Slide | Home | Ping | Arm
 Message = DeviceMessage | HostMessage
 
 
@@ -243,6 +256,8 @@ def body_of(message: Message) -> str:
             fields = ["HOME", str(ident), side]
         case Ping(ident):
             fields = ["PING", str(ident)]
+        case Arm(ident):
+            fields = ["ARM", str(ident)]
         case _:
             raise ProtocolError(f"not a protocol message: {message!r}")
     return ",".join(fields)
@@ -333,6 +348,10 @@ def decode_device_body(body: str) -> DeviceMessage:
     raise ProtocolError(f"unknown device message type {kind!r}")
 
 
+_ID_ONLY: dict[str, type[Stop | Zero | Ping | Arm]] = {"STOP": Stop, "ZERO": Zero, "PING": Ping,
+                                                      "ARM": Arm}
+
+
 def decode_host_body(body: str) -> HostMessage:
     """Parse the BODY of a host -> device line; raises ProtocolError."""
     fields = body.split(",")
@@ -340,12 +359,9 @@ def decode_host_body(body: str) -> HostMessage:
     if kind == "HELLO":
         _arity(fields, 0)
         return HelloRequest()
-    if kind in ("STOP", "ZERO", "PING"):
+    if kind in _ID_ONLY:
         _arity(fields, 1)
-        ident = _int(fields[1], "id", 0, _ID_MAX)
-        if kind == "STOP":
-            return Stop(ident)
-        return Zero(ident) if kind == "ZERO" else Ping(ident)
+        return _ID_ONLY[kind](_int(fields[1], "id", 0, _ID_MAX))
     if kind == "MOVE":
         _arity(fields, 3)
         if fields[2] not in ("A", "B"):

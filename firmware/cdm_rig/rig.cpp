@@ -2,6 +2,7 @@
 
 #include <Arduino.h>
 #include <avr/io.h>
+#include <stddef.h>
 #include <string.h>
 
 #include "config.h"
@@ -30,23 +31,38 @@ void save_reset_cause() {
   MCUSR = 0;
 }
 
-// The actuator positions, kept in RAM that no start-up code clears, so that an external reset
-// (the host opening the port toggles DTR) does not forget where the tendons are. Power-on and
-// brown-out resets, and a copy whose check does not match (the bootloader may use that RAM),
-// start from 0.
+// The actuator positions and the rack encoder counts, kept in RAM that no start-up code clears,
+// so that an external reset (the host opening the port toggles DTR) forgets neither where the
+// tendons are nor where the racks are. Power-on and brown-out resets, and a copy whose check does
+// not match (the bootloader may use that RAM, or the reset came mid-write), start from 0.
 struct Kept {
   uint16_t magic;
   int16_t pos[2];
+  int32_t enc[2];
   uint16_t check;
 };
 Kept kept __attribute__((section(".noinit")));
-constexpr uint16_t kKeptMagic = 0xC3D5;
+constexpr uint16_t kKeptMagic = 0xC3D6;  // 0xC3D5 was the copy without the encoders
 
-uint16_t kept_check() { return link::crc16(reinterpret_cast<const char *>(&kept), 6); }
+uint16_t kept_check() {
+  return link::crc16(reinterpret_cast<const char *>(&kept), offsetof(Kept, check));
+}
 
 void keep_position(uint8_t axis, int16_t pos) {
   kept.magic = kKeptMagic;
   kept.pos[axis] = pos;
+  kept.check = kept_check();
+}
+
+// Called every loop (the counts change in the encoders' ISRs, the copy only here): an external
+// reset loses at most the counts of the loop it came in, and none of a rack at rest.
+void keep_encoders() {
+  const int32_t left = sensors::encoder(sensors::kLeft);
+  const int32_t right = sensors::encoder(sensors::kRight);
+  if (kept.enc[0] == left && kept.enc[1] == right) return;
+  kept.magic = kKeptMagic;
+  kept.enc[0] = left;
+  kept.enc[1] = right;
   kept.check = kept_check();
 }
 
@@ -114,6 +130,11 @@ constexpr uint32_t kRackIntervalUs = 1000000UL / CDM_RACK_STEP_HZ;
 
 uint8_t latched_flags = 0;  // kFlagEstop, kFlagWatchdog: until the host commands motion again
 uint8_t homed_flags = 0;    // kFlagHomedL, kFlagHomedR: from a HOME until a ZERO or a reset
+// After a boot that did not keep the counts, MOVE, SLIDE and HOME are refused ("unarmed") until
+// the host sends ARM or asks for HELLO: a MOVE it wrote before it read this boot's EVT RESET
+// would pull a tendon from the new zero (docs/protocol.md, "Resets"). The joystick is not held:
+// its operator is at the rig.
+bool armed = false;
 uint32_t sample_seq = 0;
 uint16_t rate_hz = CDM_DEFAULT_RATE_HZ;
 uint32_t sample_period_us = 1000000UL / CDM_DEFAULT_RATE_HZ;
@@ -132,9 +153,11 @@ void send_hello() {
   link::Body b;
   b.field("HELLO").field(CDM_FW_NAME).field(CDM_FW_VERSION).field((int32_t)1);
 #if CDM_SLIDE && CDM_HOME
-  b.field("slide+home");
+  b.field("slide+home+arm");
 #elif CDM_SLIDE
-  b.field("slide");
+  b.field("slide+arm");
+#else
+  b.field("arm");
 #endif
   link::send_body(b.c_str(), false);
 }
@@ -431,6 +454,7 @@ void handle(char *body) {
   const char *cmd = field[0];
 
   if (strcmp(cmd, "HELLO") == 0) {
+    armed = true;  // a host starting its session: it reads this boot's HELLO and EVT RESET
     send_hello();
     return;
   }
@@ -449,11 +473,16 @@ void handle(char *body) {
 
   if (strcmp(cmd, "PING") == 0) {
     send_ack(id, n == 2 ? nullptr : "args");
+  } else if (strcmp(cmd, "ARM") == 0) {
+    if (n == 2) armed = true;
+    send_ack(id, n == 2 ? nullptr : "args");
   } else if (strcmp(cmd, "MOVE") == 0) {
     int32_t target;
     if (n != 4 || !(strcmp(field[2], "A") == 0 || strcmp(field[2], "B") == 0) ||
         !parse_int(field[3], target)) {
       send_ack(id, "args");
+    } else if (!armed) {
+      send_ack(id, "unarmed");
     } else if (target < CDM_MIN_STEPS || target > CDM_MAX_STEPS) {
       send_ack(id, "range");
     } else if (estop_input) {
@@ -495,6 +524,8 @@ void handle(char *body) {
     const bool l = strcmp(side, "L") == 0, r = strcmp(side, "R") == 0, both = strcmp(side, "B") == 0;
     if (n != 4 || !(l || r || both) || !parse_int(field[3], target)) {
       send_ack(id, "args");
+    } else if (!armed) {
+      send_ack(id, "unarmed");
     } else if (target < CDM_RACK_MIN_COUNT || target > CDM_RACK_MAX_COUNT) {
       send_ack(id, "range");
     } else if (estop_input) {
@@ -527,6 +558,8 @@ void handle(char *body) {
     const bool l = strcmp(side, "L") == 0, r = strcmp(side, "R") == 0, both = strcmp(side, "B") == 0;
     if (n != 3 || !(l || r || both)) {
       send_ack(id, "args");
+    } else if (!armed) {
+      send_ack(id, "unarmed");
     } else if (estop_input) {
       send_ack(id, "estop");
     } else {
@@ -557,13 +590,15 @@ void handle(char *body) {
 
 }  // namespace
 
-// Restores the positions kept through a reset; true if they were.
+// Restores the positions kept through a reset (the encoder counts follow once the encoders are
+// set up); true if they were.
 bool restore_positions() {
   const bool cold = (reset_cause & (_BV(PORF) | _BV(BORF))) != 0;
   const bool valid = kept.magic == kKeptMagic && kept.check == kept_check() &&
                      kept.pos[0] >= CDM_MIN_STEPS && kept.pos[0] <= CDM_MAX_STEPS &&
                      kept.pos[1] >= CDM_MIN_STEPS && kept.pos[1] <= CDM_MAX_STEPS;
   if (cold || !valid) {
+    kept.enc[0] = kept.enc[1] = 0;
     keep_position(0, 0);
     keep_position(1, 0);
     return false;
@@ -577,12 +612,17 @@ bool restore_positions() {
 
 void rig_setup() {
   const bool restored = restore_positions();
+  armed = restored;
   pinMode(CDM_PIN_STATUS_LED, OUTPUT);
 #if CDM_ESTOP_INPUT
   pinMode(CDM_PIN_ESTOP, INPUT_PULLUP);
 #endif
   link::begin(CDM_BAUD);
   sensors::begin();
+  if (restored) {
+    sensors::set_encoder(sensors::kLeft, kept.enc[0]);
+    sensors::set_encoder(sensors::kRight, kept.enc[1]);
+  }
   // A driver that fails to start is reported (and stops the rig) by service_driver_faults().
   axes[0].driver->begin();
   axes[1].driver->begin();
@@ -602,12 +642,13 @@ void rig_setup() {
                                                    : "NONE";
   char detail[12];
   strcpy(detail, cause);
-  if (restored) strcat(detail, "_KEPT");  // ma, mb carry on from before the reset
+  if (restored) strcat(detail, "_KEPT");  // ma, mb, el, er carry on from before the reset
   send_event("RESET", detail);
   next_sample_us = micros() + sample_period_us;
 }
 
 void rig_loop() {
+  keep_encoders();
   char *body = const_cast<char *>(link::poll());
   const uint32_t now_ms = millis();
   if (body) {

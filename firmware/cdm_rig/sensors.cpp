@@ -135,6 +135,10 @@ void zero_encoder(Encoder which) {
   ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quad[which].count = 0; }
 }
 
+void set_encoder(Encoder which, int32_t count) {
+  ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { quad[which].count = count; }
+}
+
 }  // namespace sensors
 
 ISR(ADC_vect) {

@@ -21,6 +21,8 @@ enum Encoder : uint8_t { kLeft = 0, kRight = 1 };
 int32_t encoder(Encoder which);
 void zero_encoders();
 void zero_encoder(Encoder which);
+// The count an encoder carries on from (its count kept through an external reset).
+void set_encoder(Encoder which, int32_t count);
 
 }  // namespace sensors
 

@@ -22,6 +22,9 @@
  *                                      into quadrature edges at most --edge-hz edges per second
  *   pin <port><bit> <0|1>              drive an input pin, e.g. `pin D7 1` opens the e-stop
  *   time | peek <addr> <len> | reset | tap <0|1> | quit
+ *   reset <ext|power|brownout|watchdog>   a reset with that cause's MCUSR flag set (a bare
+ *                                      `reset` sets none, as simavr's avr_reset); `power` and
+ *                                      `brownout` also lose the SRAM (filled with a pattern)
  *   sync                               with --lockstep: the model has taken the last step pulse
  *                                      in and updated the inputs; the simulation goes on
  *
@@ -533,6 +536,37 @@ static void reset_board(void)
 				      adc_mv[ch]);
 }
 
+/* The cause of a reset, as the MCU's status register MCUSR tells it to the firmware: avr_reset()
+ * clears the I/O space, MCUSR with it, so the flag is set afterwards, before the first
+ * instruction runs. A power-on or brown-out also loses the SRAM: it comes up as noise, here a
+ * fixed pseudo-random pattern (the firmware's .noinit copy of the positions must not survive). */
+#define MCUSR_DATA_ADDR 0x54 /* MCUSR: I/O 0x34 on the ATmega2560 */
+static int reset_with_cause(const char *cause)
+{
+	int bit;
+	if (!strcmp(cause, "power"))
+		bit = 0; /* PORF */
+	else if (!strcmp(cause, "ext"))
+		bit = 1; /* EXTRF */
+	else if (!strcmp(cause, "brownout"))
+		bit = 2; /* BORF */
+	else if (!strcmp(cause, "watchdog"))
+		bit = 3; /* WDRF */
+	else
+		return 0;
+	if (bit == 0 || bit == 2) {
+		uint32_t x = 0x9E3779B9u;
+		for (uint32_t a = avr->ioend + 1u; a <= avr->ramend; a++) {
+			x ^= x << 13;
+			x ^= x >> 17;
+			x ^= x << 5;
+			avr->data[a] = (uint8_t)x;
+		}
+	}
+	avr->data[MCUSR_DATA_ADDR] |= (uint8_t)(1u << bit);
+	return 1;
+}
+
 /* --- control channel -------------------------------------------------------------------------- */
 
 static void control_line(char *line)
@@ -580,6 +614,8 @@ static void control_line(char *line)
 		tap_on = atoi(arg1) != 0;
 	} else if (!strcmp(word, "reset")) {
 		reset_board();
+		if (n >= 2 && !reset_with_cause(arg1))
+			fprintf(stderr, "cdm_sil: bad reset cause: %s\n", line);
 	} else if (!strcmp(word, "sync")) {
 		if (awaiting_sync > 0)
 			awaiting_sync--;

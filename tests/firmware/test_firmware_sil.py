@@ -24,7 +24,7 @@ def is_done(ident: int) -> object:
 def test_hello_protocol_1(sil_rig: SilRig) -> None:
     with sil_rig.host() as host:
         hello = host.hello()
-        assert hello == proto.Hello("cdm_rig", "1.0.0", 1, ())
+        assert hello == proto.Hello("cdm_rig", "1.0.0", 1, ("arm",))
         host.latest_sample()
         # Everything the firmware said decodes with the host's decoder and its CRCs hold.
         assert not [e for e in host.errors if e.kind == "crc"]
@@ -34,7 +34,7 @@ def test_hello_protocol_1(sil_rig: SilRig) -> None:
     banners = list(itertools.pairwise(boot))
     # Whether the positions survive depends on whether the first boot had run far enough to mark
     # its RAM before the port opened (a loaded machine opens it sooner): both are correct boots.
-    assert any(a == proto.Hello("cdm_rig", "1.0.0", 1, ())
+    assert any(a == proto.Hello("cdm_rig", "1.0.0", 1, ("arm",))
                and b in (proto.Event("RESET", "NONE_KEPT"), proto.Event("RESET", "NONE"))
                for a, b in banners), banners
 
@@ -43,7 +43,7 @@ def test_cold_boot_banner(firmware_built: None) -> None:
     with SilRig("stepdir", StandIn(), reset_on_open=False) as rig:
         rig.wait(lambda: len(rig.tap()) >= 2, 5.0, "the boot banner")
         assert [t.line for t in rig.tap()[:2]] == [
-            proto.frame("HELLO,cdm_rig,1.0.0,1").decode().strip(),
+            proto.frame("HELLO,cdm_rig,1.0.0,1,arm").decode().strip(),
             proto.frame("EVT,RESET,POR").decode().strip(),
         ]
         assert rig.tap()[1].t_s < 0.01  # at once, before the first sample
@@ -51,7 +51,7 @@ def test_cold_boot_banner(firmware_built: None) -> None:
 
 def test_slide_capability_and_hello_again(sil_rig_slide: SilRig) -> None:
     with sil_rig_slide.host() as host:
-        assert host.hello().caps == ("slide", "home")
+        assert host.hello().caps == ("slide", "home", "arm")
 
 
 def test_every_line_carries_a_valid_crc(sil_rig: SilRig, host: HostLink) -> None:

@@ -64,7 +64,7 @@ def test_a_short_trial_runs_to_completion_on_the_sil_firmware(
             time.sleep(0.1)
         hello = rig_status(client)["hello"]
         assert (hello["name"], hello["protocol"], hello["caps"]) == (
-            "cdm_rig", 1, ["slide", "home"])
+            "cdm_rig", 1, ["slide", "home", "arm"])
 
         created = client.post("/api/trials", json=SPEC, headers=daemon.auth)
         assert created.status_code == 201, created.text

@@ -18,6 +18,7 @@ import httpx
 import pytest
 from pydantic import SecretStr
 
+from cdmsense import protocol
 from cdmsense.clock import MonotonicClock
 from cdmsense.config import Settings
 from cdmsense.rig.link import RigLink
@@ -207,7 +208,9 @@ async def test_the_latch_is_in_status_events_and_metrics(rig: Rig) -> None:
 async def test_a_firmware_estop_latches_the_daemon_too(rig: Rig) -> None:
     # A STOP that reaches the firmware some other way (a second host, the rig's own button)
     # comes back as EVT ESTOP and the e-stop flag in the samples: the daemon latches.
-    await rig.link.stop()
+    # Written to the firmware as another host would, not through the daemon's link: a STOP the
+    # daemon sends is its own e-stop's, and the rig's answer to it latches nothing new.
+    rig.firmware.receive(protocol.encode(protocol.Stop(990_001)))
     async with asyncio.timeout(5):
         while (await rig.client.get("/api/status")).json()["estop"]["state"] != "estopped":
             await asyncio.sleep(0.01)

@@ -99,7 +99,8 @@ async def test_firmware_reset_is_seen_and_counted(twin: PtyTwin, link: RigLink) 
 
 
 async def test_watchdog_trips_when_the_host_goes_silent(tmp_path: Path) -> None:
-    # A host that connects, starts a long move and then says nothing: the firmware stops.
+    # A host that connects, arms the rig after its power-up, starts a long move and then says
+    # nothing: the firmware stops.
     twin = build_pty_twin(tmp_path / "w.tty", TwinParams(), MonotonicClock(scale=4.0))
     twin.open()
     task = asyncio.create_task(twin.run())
@@ -111,7 +112,7 @@ async def test_watchdog_trips_when_the_host_goes_silent(tmp_path: Path) -> None:
 
         port = serial.Serial(str(twin.link), 115200, timeout=0.1)
         try:
-            port.write(p.encode(p.Move(1, "A", 1440)))
+            port.write(p.encode(p.Arm(2)) + p.encode(p.Move(1, "A", 1440)))
             await asyncio.sleep(1.5)  # 6 s of twin time
             seen = b""
             while chunk := port.read(4096):

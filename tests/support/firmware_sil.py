@@ -496,6 +496,7 @@ class HostLink:
         self.keepalive = True
         self._next_ping = 0.0
         self._ping_id = 1_000_000
+        self._arm_id = 2_000_000  # the ids of the ARMs hello() sends
         self.decoder = proto.LineDecoder("device")
         self.messages: list[proto.DeviceMessage] = []
         self.errors: list[proto.LineError] = []
@@ -558,10 +559,16 @@ class HostLink:
         return ack
 
     def hello(self, timeout_s: float = 5.0) -> proto.Hello:
+        """Ask who the rig is, then ARM it as the daemon does before its first motion: the
+        request can reach a board still in its bootloader after the port opened (lost), and a
+        boot that did not keep its counts holds motion until it is armed."""
         mark = len(self.messages)
         self.send(proto.HelloRequest())
         msg = self.wait_for(lambda m: isinstance(m, proto.Hello), timeout_s, "HELLO", since=mark)
         assert isinstance(msg, proto.Hello)
+        if "arm" in msg.caps:
+            self._arm_id += 1
+            assert self.request(proto.Arm(self._arm_id), timeout_s).ok
         return msg
 
     def samples(self, since: int = 0) -> list[proto.Sample]:

@@ -10,6 +10,16 @@ so for every e-stop the daemon did not send itself, it sends a STOP of its own.
 The flags are read as edges within one connection: the first sample after (re)connecting only
 sets the baseline, and a flag that stays set after a reset (the firmware clears it at the next
 MOVE) does not latch again.
+
+The rig answers every STOP with ``EVT ESTOP,host`` and the e-stop flag rising in its next
+sample. For a STOP the daemon sent (``RigLink.stops_sent``) that answer is its own e-stop's echo,
+not a new e-stop: a reset that reached the daemon before the echo (a script's STOP then reset,
+a few ms apart) is not undone by it. Only that order is an echo: the latch engaged, then the
+STOP written (every STOP the daemon sends follows an engagement), then the reset, then the
+answer, within :data:`ECHO_WINDOW_S` of the STOP. The answer to a STOP written through the link
+with the latch left open, or written after the reset, still latches it: the firmware's stop is
+never forgotten by the daemon and lifted by its next MOVE. ``EVT ESTOP,input`` (the rig's
+contact) always latches.
 """
 
 from __future__ import annotations
@@ -17,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from collections.abc import Callable
 from typing import Protocol
 
@@ -26,9 +37,17 @@ from cdmsense.protocol import FLAG_ESTOP, FLAG_WATCHDOG, Sample
 log = logging.getLogger(__name__)
 
 STOP_TIMEOUT_S = 2.0
+# How long after a STOP its echo is expected: the next sample at the slowest rate (1 Hz), and
+# some; an echo that never came (the STOP was lost) is forgotten after it.
+ECHO_WINDOW_S = 2.0
+# How long before its STOP the latch's engagement may come (it engages, then the STOP is sent).
+ENGAGED_BEFORE_STOP_S = 1.0
+HOST_STOP_EVENT = "ESTOP host"
 
 
-class _Event(Protocol):
+class LinkEventLike(Protocol):
+    """A rig link event as the watches read it (``LinkEvent``, or a test's)."""
+
     @property
     def kind(self) -> str: ...
 
@@ -39,7 +58,7 @@ class _Event(Protocol):
 class WatchedRig(Protocol):
     """What the watch needs of the rig link (``RigLink`` satisfies it)."""
 
-    def add_listener(self, *, on_event: Callable[[_Event], None] | None = None,
+    def add_listener(self, *, on_event: Callable[[LinkEventLike], None] | None = None,
                      on_sample: Callable[[Sample], None] | None = None) -> Callable[[], None]: ...
 
     async def stop(self) -> None: ...
@@ -55,6 +74,11 @@ class EStopWatch:
         self.rig = rig
         self.latch = latch
         self._last_flags: int | None = None
+        # STOPs of the daemon's whose EVT ESTOP,host has come back, and whose flag was seen
+        # (those sent before this watch are not expected back)
+        self._event_echoes = self._flag_echoes = int(getattr(rig, "stops_sent", 0))
+        self._engaged_at: float | None = None
+        self._reset_at: float | None = None
         self._stops: set[asyncio.Task[None]] = set()
         self._detach: list[Callable[[], None]] = []
 
@@ -74,25 +98,58 @@ class EStopWatch:
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
 
-    def on_event(self, event: _Event) -> None:
+    def on_event(self, event: LinkEventLike) -> None:
         if event.kind in ("connected", "lost", "firmware_reset"):
             self._last_flags = None  # a new session: its first sample is the baseline
         elif event.kind == "device_event":
             cause = cause_of_device_event(event.detail)
-            if cause is not None:
-                self.latch.engage(*cause)
+            if cause is None:
+                return
+            if event.detail == HOST_STOP_EVENT and self._echo_due(self._event_echoes):
+                self._event_echoes += 1
+                log.debug("e-stop: EVT %s is the rig's answer to the daemon's STOP", event.detail)
+                return
+            self.latch.engage(*cause)
+
+    def _echo_due(self, echoes_seen: int) -> bool:
+        """Whether a STOP the daemon sent recently has not had this echo yet (a rig that
+        does not count its STOPs, a test's, never expects one)."""
+        sent = int(getattr(self.rig, "stops_sent", 0))
+        at = getattr(self.rig, "stop_sent_at", None)
+        if at is None or time.monotonic() - float(at) > ECHO_WINDOW_S:
+            # an echo that never came: forgotten
+            self._event_echoes = max(self._event_echoes, sent)
+            self._flag_echoes = max(self._flag_echoes, sent)
+            return False
+        if echoes_seen >= sent:
+            return False
+        if self.latch.engaged:
+            return True  # latched still: the answer has nothing to undo
+        engaged, reset = self._engaged_at, self._reset_at
+        if engaged is None or reset is None:
+            return False
+        stop = float(at)
+        return stop - ENGAGED_BEFORE_STOP_S <= engaged <= stop <= reset
 
     def on_sample(self, sample: Sample) -> None:
         last, self._last_flags = self._last_flags, sample.flags
         if last is None:
             return
         rising = sample.flags & ~last
-        if rising & FLAG_ESTOP:
+        if rising & FLAG_ESTOP and not self._echo_due(self._flag_echoes):
             self.latch.engage("firmware", "the rig's samples report an e-stop (flag bit 1)")
+        if sample.flags & FLAG_ESTOP:  # one flag answers every STOP sent before it
+            self._flag_echoes = int(getattr(self.rig, "stops_sent", 0))
         if rising & FLAG_WATCHDOG:
             self.latch.engage("watchdog", "the rig's samples report a watchdog stop (flag bit 2)")
 
     def _on_latch(self, event: LatchEvent) -> None:
+        # When (monotonic, as the link's stop_sent_at) the latch last engaged and was reset:
+        # only engage, STOP, reset, in that order, makes the rig's answer an echo (_echo_due).
+        if event.kind == "engaged":
+            self._engaged_at = time.monotonic()
+        elif event.kind == "reset":
+            self._reset_at = time.monotonic()
         engagement = event.engagement
         if event.kind != "engaged" or engagement is None or engagement.source in (
                 "rest", "dashboard"):

@@ -32,6 +32,11 @@ from cdmsense.rig.port import Port, PortClosed, PortOpener
 log = logging.getLogger(__name__)
 
 _ID_WRAP = 2**31 - 1
+# An EVT RESET detail ending so says the actuator counts survived the reset (rig.cpp)
+KEPT_SUFFIX = "_KEPT"
+# The detail of the EVT RESET the link makes up when the firmware refuses a motion as unarmed and
+# no HELLO or EVT RESET of that restart was heard (rig/reset_watch.py names it in words)
+UNHEARD_RESET = "UNHEARD"
 
 
 @dataclass(slots=True)
@@ -51,6 +56,10 @@ class LinkCounters:
     command_timeouts: int = 0
     device_events: int = 0
     firmware_resets: int = 0
+    # EVT RESET by what the firmware says of its actuator counts: kept (``…_KEPT``) or
+    # restarted at 0 (any other detail: POR, BOR, WDT, EXT, NONE, an older twin's ``boot``)
+    resets_counts_kept: int = 0
+    resets_counts_restarted: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,6 +121,22 @@ class RigLink:
         self.connected_since: float | None = None
         # Why the last port that opened did not connect (None once one did): logged once each
         self.handshake_problem: HandshakeFailed | None = None
+        # STOPs written to the rig, and when (monotonic s): the e-stop watch tells the rig's
+        # answer to the daemon's own STOP (EVT ESTOP,host and the flag rising) from a new one.
+        self.stops_sent = 0
+        self.stop_sent_at: float | None = None
+        # The id and target of the latest MOVE written per actuator (the reset watch's bound on
+        # where a tendon may be), and whether this session's first sample has been heard: after a
+        # reconnect or a restart, motion waits for it, so that a rig that lost its counts is
+        # caught (rig/reset_watch.py, in the sample's dispatch) before anything moves.
+        self.move_targets: dict[str, tuple[int, int]] = {}
+        self._counts_heard = asyncio.Event()
+        self._heard_before = False
+        # Firmware with the ``arm`` capability holds motion after a restart that lost its counts
+        # until the host's ARM: sent before the first motion after any HELLO or EVT RESET, once
+        # the interlock and the first sample have let that motion go (docs/protocol.md, "Resets").
+        self._arm_wanted = True
+        self._arm_lock = asyncio.Lock()
 
     # --- public state -----------------------------------------------------------------------
 
@@ -153,7 +178,9 @@ class RigLink:
         self._events.publish(event)
 
     async def wait_connected(self, timeout_s: float | None = None) -> p.Hello:
-        """Wait until the link is up and the firmware has said HELLO."""
+        """Wait until the link is up and the firmware has said HELLO (and, for a rig heard
+        before, until its first sample since, for at most ``stale_after_s``: whoever waits
+        to move it learns first whether it restarted without its counts)."""
         try:
             async with asyncio.timeout(timeout_s):
                 await self._connected.wait()
@@ -162,6 +189,7 @@ class RigLink:
                 f"rig at {self.opener.description} not connected after {timeout_s} s"
                 + (f" ({self.last_error})" if self.last_error else "")
             ) from None
+        await self.wait_counts_heard(self.timing.stale_after_s)
         assert self.hello is not None
         return self.hello
 
@@ -223,8 +251,9 @@ class RigLink:
                 f"target {target_steps} steps is outside "
                 f"{p.MIN_TARGET_STEPS}..{p.MAX_TARGET_STEPS} steps"
             )
-        self._check_interlock(f"MOVE {actuator} {target_steps}")
+        await self._checked_counts(f"MOVE {actuator} {target_steps}")
         ident = self._new_id()
+        self.move_targets[actuator] = (ident, target_steps)  # before the write: it may move now
         await self._motion(p.Move(ident, actuator, target_steps), actuator, wait, timeout_s)
 
     async def slide(
@@ -240,7 +269,7 @@ class RigLink:
             raise ValueError(f"side must be 'L', 'R' or 'B', not {side!r}")
         if "slide" not in self.caps:
             raise CommandRejected("SLIDE", "the firmware has no 'slide' capability")
-        self._check_interlock(f"SLIDE {side} {target_counts}")
+        await self._checked_counts(f"SLIDE {side} {target_counts}")
         ident = self._new_id()
         await self._motion(p.Slide(ident, side, target_counts), f"rack{side}", wait, timeout_s)
 
@@ -258,13 +287,15 @@ class RigLink:
         if "home" not in self.caps:
             raise CommandRejected("HOME", "the firmware has no 'home' capability (no home "
                                           "switches on the racks)")
-        self._check_interlock(f"HOME {side}")
+        await self._checked_counts(f"HOME {side}")
         ident = self._new_id()
         await self._motion(p.Home(ident, side), f"rack{side}", wait, timeout_s)
 
     async def stop(self) -> None:
         """E-stop both actuators. Sent at once, ahead of anything else; waits for its ACK."""
         ident = self._new_id()
+        self.stops_sent += 1  # before the write: its answer can come before the ACK is awaited
+        self.stop_sent_at = time.monotonic()
         await self._command(p.Stop(ident), "STOP")
 
     async def zero(self) -> None:
@@ -285,6 +316,34 @@ class RigLink:
         why = self.interlock() if self.interlock is not None else None
         if why:
             raise CommandRejected(what, why, interlocked=True)
+
+    async def _checked_counts(self, what: str) -> None:
+        """The interlock, asked again once the rig's counts are known: after a reconnect or a
+        restart of a rig that has sent samples before, wait (up to ``stale_after_s``) for the
+        first sample, whose dispatch lets the reset watch latch a rig that lost its counts."""
+        self._check_interlock(what)
+        if not self._heard_before or self._counts_heard.is_set():
+            return
+        try:
+            async with asyncio.timeout(self.timing.stale_after_s):
+                await self._counts_heard.wait()
+        except TimeoutError:
+            raise LinkDown(f"cannot send {what}: no sample from {self.opener.description} "
+                           f"for {self.timing.stale_after_s:g} s since it (re)connected, so "
+                           "its actuator counts are unknown") from None
+        self._check_interlock(what)
+
+    async def wait_counts_heard(self, timeout_s: float | None = None) -> bool:
+        """Wait until the first sample since the last (re)connect or restart has been
+        dispatched (at once for a rig never heard before); ``False`` on timeout."""
+        if not self._heard_before:
+            return True
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._counts_heard.wait()
+        except TimeoutError:
+            return False
+        return True
 
     # --- connection loop ----------------------------------------------------------------------
 
@@ -331,6 +390,7 @@ class RigLink:
         self._port = port
         self._decoder = p.LineDecoder("device")
         self._hello_seen.clear()
+        self._counts_heard.clear()
         self._last_seq = None
         self._last_line_at = time.monotonic()
         reader = asyncio.create_task(self._read_loop(port), name="rig-reader")
@@ -439,6 +499,12 @@ class RigLink:
                     done.set_result(None)
             case p.Event(kind, detail):
                 self.counters.device_events += 1
+                if kind == "RESET":
+                    self._arm_wanted = True
+                    if detail.endswith(KEPT_SUFFIX):
+                        self.counters.resets_counts_kept += 1
+                    else:
+                        self.counters.resets_counts_restarted += 1
                 cause = _EVENT_CAUSES.get(kind)
                 if cause is not None:
                     self._interrupt_motions(cause, f"{kind} {detail}".strip())
@@ -465,6 +531,8 @@ class RigLink:
                     on_sample(sample)
                 except Exception:
                     log.exception("rig %s: a sample hook failed", self.opener.description)
+        self._heard_before = True
+        self._counts_heard.set()  # after the hooks: a latch they engaged holds what waited
         self._samples.publish(sample)
 
     def _on_hello(self, hello: p.Hello) -> None:
@@ -472,13 +540,53 @@ class RigLink:
         self.hello = hello
         self._last_seq = None
         self._hello_seen.set()
+        self._arm_wanted = True
         if rebooted:
             # An unsolicited HELLO while connected means the board restarted under us.
             self.counters.firmware_resets += 1
+            self._counts_heard.clear()
             self._interrupt_motions(InterruptCause.RESET, "firmware reset")
             log.warning("rig %s: firmware restarted (HELLO while connected)",
                         self.opener.description)
             self._emit(LinkEvent("firmware_reset", hello.name))
+
+    def _refused_unarmed(self, what: str) -> MotionInterrupted:
+        """The firmware refused a motion as unarmed: it restarted without its counts. Heard of
+        (a HELLO or EVT RESET since the last ARM), that restart is being dealt with; unheard
+        (both lines lost), it is dealt with now as an unsolicited HELLO and an EVT RESET that
+        lost the counts would be: the reset watch latches if a tendon may be pulled."""
+        if not self._arm_wanted:
+            self._arm_wanted = True
+            self.counters.firmware_resets += 1
+            self._counts_heard.clear()
+            self._interrupt_motions(InterruptCause.RESET, "firmware reset")
+            log.warning("rig %s: refused %s as unarmed: the firmware restarted without its "
+                        "counts, and its HELLO and EVT RESET were not heard",
+                        self.opener.description, what)
+            self._emit(LinkEvent("firmware_reset", "unheard"))
+            self._emit(LinkEvent("device_event", f"RESET {UNHEARD_RESET}"))
+        return MotionInterrupted(InterruptCause.RESET, f"{what} refused: the rig restarted "
+                                 "without its counts before it arrived")
+
+    async def _arm_if_wanted(self, what: str) -> None:
+        """ARM the firmware before ``what`` if a HELLO or EVT RESET came since the last ARM.
+        The ARM's ACK comes after every line the rig sent before it: a restart on the way shows
+        as a new wish to arm (or the latch it engaged), and ``what`` is then not sent."""
+        if "arm" not in self.caps:
+            return
+        async with self._arm_lock:
+            if not self._arm_wanted:
+                return
+            self._arm_wanted = False
+            try:
+                await self._command(p.Arm(self._new_id()), "ARM")
+            except BaseException:
+                self._arm_wanted = True
+                raise
+        self._check_interlock(what)
+        if self._arm_wanted or (self._heard_before and not self._counts_heard.is_set()):
+            raise MotionInterrupted(InterruptCause.RESET, f"{what} not sent: the rig restarted "
+                                    "while it was armed")
 
     def _interrupt_rack(self, side: str, cause: InterruptCause, why: str) -> None:
         """The firmware ends a rack's SLIDE or HOME with an event instead of its DONE: the
@@ -539,10 +647,16 @@ class RigLink:
         self, message: p.Move | p.Slide | p.Home, channel: str, wait: bool, timeout_s: float
     ) -> None:
         what = p.body_of(message)
+        await self._arm_if_wanted(what)
         done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._dones[message.id] = done
         try:
-            await self._command(message, what)
+            try:
+                await self._command(message, what)
+            except CommandRejected as exc:
+                if exc.reason == p.UNARMED_REASON:
+                    raise self._refused_unarmed(what) from exc
+                raise
             previous = self._motion_by_actuator.get(channel)
             if previous is not None and previous in self._dones:
                 self._dones.pop(previous).set_exception(

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from cdmsense.clock import Clock
-from cdmsense.sim.firmware import TwinFirmware
+from cdmsense.sim.firmware import ResetCause, TwinFirmware
 
 Sink = Callable[[bytes], None]
 
@@ -44,6 +44,7 @@ class FirmwareDriver:
         # Held by each step, and by whoever else touches the firmware from the loop (a reset):
         # with ``step_in_thread`` a step may be under way in the worker meanwhile.
         self._firmware_lock = threading.Lock()
+        self._boots = 0  # reboots so far: bytes taken in before one are lost with it
         self.rx_dropped_bytes = 0
 
     def feed(self, data: bytes) -> None:
@@ -55,10 +56,15 @@ class FirmwareDriver:
         self._inbox += data
         self._wake.set()
 
-    def reset_firmware(self) -> None:
-        """Reboot the firmware (between steps: it waits for one under way in the worker)."""
+    def reset_firmware(self, cause: ResetCause = "ext") -> None:
+        """Reboot the firmware for ``cause`` (between steps: it waits for one under way in
+        the worker). Host bytes it had not read yet are lost with the reboot, as a board's
+        receive buffer is (and its bootloader eats what arrives while it waits): a MOVE sent
+        just before a reset never runs after it."""
         with self._firmware_lock:
-            self.firmware.reset()
+            self.firmware.reset(cause)
+            self._inbox.clear()
+            self._boots += 1
 
     async def run(self, sink: Sink) -> None:
         """Run the firmware forever, sending its output to ``sink``; stops on cancellation."""
@@ -67,12 +73,12 @@ class FirmwareDriver:
         loop = asyncio.get_running_loop()
         try:
             while True:
-                data = bytes(self._inbox)
+                data, boot = bytes(self._inbox), self._boots
                 self._inbox.clear()
                 if executor is None:
-                    out = self._step(data)
+                    out = self._step(data, boot)
                 else:
-                    out = await loop.run_in_executor(executor, self._step, data)
+                    out = await loop.run_in_executor(executor, self._step, data, boot)
                 if out:
                     sink(out)
                 delay = self.firmware.next_deadline() - self.clock.now()
@@ -86,10 +92,11 @@ class FirmwareDriver:
                 # twin from the worker once run has returned.
                 executor.shutdown(wait=True, cancel_futures=True)
 
-    def _step(self, data: bytes) -> bytes:
-        """The firmware acts on ``data``, then runs up to the clock's now; its output."""
+    def _step(self, data: bytes, boot: int) -> bytes:
+        """The firmware acts on ``data`` (unless it rebooted since they came: lost), then runs
+        up to the clock's now; its output."""
         with self._firmware_lock:
-            if data:
+            if data and boot == self._boots:
                 self.firmware.receive(data)
             return self.firmware.poll()
 

@@ -8,7 +8,13 @@ scheduled times even if the caller polls late, so a ``ManualClock`` gives exact,
 
 Behaviour worth knowing (all of it tested):
 
-- ``HELLO`` at boot and in answer to HELLO; caps ``slide`` when the racks are motorised.
+- ``HELLO`` at boot and in answer to HELLO; caps ``slide`` when the racks are motorised, and
+  ``arm`` (as the rig firmware's) unless ``params.arm`` is off (firmware from before it).
+- ``ARM id``: after a boot that did not keep its counts (POR, BOR, or a damaged kept copy: the
+  detail without ``_KEPT``, the first power-up included), MOVE, SLIDE and HOME are refused with
+  ``ACK id,ERR,unarmed`` until the host sends ``ARM`` or asks for ``HELLO``: a MOVE the host
+  wrote before it read the restart would otherwise pull the tendon from the new zero. ARM is
+  always ACKed OK; a boot that kept its counts needs none.
 - ``S`` samples at the configured rate; ``seq`` +1 per sample mod 2^32 from 0 at boot;
   ``t_ms`` milliseconds since boot mod 2^32; flags bit0 moving, bit1 e-stopped, bit2 watchdog.
 - ``MOVE id,A|B,target``: target outside 0..max_steps -> ``ACK id,ERR,range``; otherwise ACK OK
@@ -33,15 +39,36 @@ Behaviour worth knowing (all of it tested):
   (``watchdog_armed``); then no valid host line for ``watchdog_s`` of device time stops all
   motion, sets flag bit2 and sends ``EVT WATCHDOG,silent``; the next valid host line clears it
   (and arms it again). A board nobody has spoken to since boot does not trip.
-- :meth:`reset` is a reboot: seq and t_ms restart at 0, the rate returns to default, flags and
-  pending commands are cleared, motion stops, HELLO and ``EVT RESET,boot`` are sent. The physical
-  world (bend, rack positions, encoder counts) is kept.
+- :meth:`reset` is a reboot with a cause, as the rig firmware's (``firmware/cdm_rig/rig.cpp``):
+  seq and t_ms restart at 0, the rate returns to default, flags and pending commands are
+  cleared, motion stops, then ``HELLO`` and ``EVT RESET,<cause>[_KEPT]`` are sent (the first
+  power-up sends them too, as ``POR``). The physical world (tendon pull, rack positions) stays
+  where it is; what the firmware counts depends on the cause:
+
+  ============ ========= ==========================================================================
+  cause        detail    actuator counts (ma, mb); encoder counts (el, er)
+  ============ ========= ==========================================================================
+  ``ext``      EXT_KEPT  kept (the reset button, or DTR when the host opens the port); encoders kept
+  ``watchdog`` WDT_KEPT  kept; encoders kept
+  ``power``    POR       restart at 0 (a cable pulled on a USB-powered board); encoders restart at 0
+  ``brownout`` BOR       restart at 0; encoders restart at 0
+  ============ ========= ==========================================================================
+
+  A kept copy that was damaged (:meth:`damage_kept_copy`, as a bootloader using that RAM would)
+  makes an ``ext`` or ``watchdog`` reset start at 0 too, the encoders included, and say ``EXT``
+  (or ``WDT``) without ``_KEPT``. After a restart at 0 the counts are offset from the world:
+  MOVE and SLIDE targets are in the firmware's counts, so a MOVE to the old target pulls the
+  tendon further, up to the world's limit (``max_steps``), where the stalled motor skips the
+  steps the count still makes.
+  The rig firmware keeps its encoder counts in the same copy (rig.cpp's ``Kept``), so both carry
+  them on through an ``ext``/``watchdog`` reset.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 from cdmsense import protocol as p
 from cdmsense.clock import Clock
@@ -49,6 +76,21 @@ from cdmsense.sim.params import TwinParams
 from cdmsense.sim.rfs import SensorSide
 from cdmsense.sim.world import ActuatorName, TwinWorld
 
+# Why the board restarted: the reset button or DTR (``ext``), the MCU's watchdog, power-on (the
+# cable of a USB-powered board pulled and plugged back), a brown-out.
+ResetCause = Literal["ext", "watchdog", "power", "brownout"]
+RESET_CAUSES: tuple[ResetCause, ...] = ("ext", "watchdog", "power", "brownout")
+# The MCUSR flag each cause sets, by the name the rig firmware sends (rig.cpp's rig_setup).
+RESET_FLAG_NAMES: dict[ResetCause, str] = {"ext": "EXT", "watchdog": "WDT", "power": "POR",
+                                           "brownout": "BOR"}
+COLD_CAUSES: frozenset[ResetCause] = frozenset({"power", "brownout"})  # RAM lost: nothing kept
+KEPT_SUFFIX = "_KEPT"
+# What a pulled and replugged cable does to the board: ``power``, a USB-powered board (the
+# paper's rig: an Arduino fed by its USB cable) restarts from power-on; ``dtr``, a board with its
+# own supply keeps running, and only the host opening the port again resets it (DTR: ``ext``).
+ReplugKind = Literal["power", "dtr"]
+REPLUG_KINDS: tuple[ReplugKind, ...] = ("power", "dtr")
+REPLUG_CAUSES: dict[ReplugKind, ResetCause] = {"power": "power", "dtr": "ext"}
 MAX_CATCHUP_SAMPLES = 1000  # a poll that is later than this many intervals skips the rest
 TIME_EPS_S = 1e-9  # events due within this of "now" are due now (float sums of intervals)
 
@@ -63,6 +105,7 @@ class FirmwareCounters:
     samples_sent: int = 0
     samples_skipped: int = 0
     resets: int = 0
+    refused_unarmed: int = 0  # MOVE, SLIDE and HOME refused since a restart, before ARM
 
 
 class TwinFirmware:
@@ -75,15 +118,35 @@ class TwinFirmware:
         self._decoder = p.LineDecoder(direction="host")
         self.counters = FirmwareCounters()
         self._out = bytearray()
-        self._boot(announce_reset=False)
+        # The world's actuator steps at which the firmware counts 0 (both 0 until a restart at
+        # 0 leaves the tendons pulled), and whether the copy of the counts kept through a
+        # reset is intact (the rig firmware writes it at every step, and at a cold boot).
+        self._origin: dict[ActuatorName, int] = {"A": 0, "B": 0}
+        self._goal: dict[ActuatorName, int] = {}
+        self._kept_valid = True
+        self.last_reset_detail = ""
+        self._boot(cause="power", first=True)
 
     # --- public -------------------------------------------------------------------------------
 
-    def reset(self) -> None:
-        """Reboot: as if the board were power-cycled (the physical world stays where it is)."""
+    def reset(self, cause: ResetCause = "ext") -> None:
+        """Reboot for ``cause`` (the reset button by default); the physical world stays where
+        it is, and the firmware's counts are kept or restart at 0 as the rig firmware's do."""
+        if cause not in RESET_CAUSES:
+            raise ValueError(f"reset cause {cause!r} is not one of {', '.join(RESET_CAUSES)}")
         self.counters.resets += 1
         self._out.clear()
-        self._boot(announce_reset=True)
+        self._boot(cause=cause)
+
+    def damage_kept_copy(self) -> None:
+        """Spoil the kept copy of the counts (its check word no longer matches): the next
+        reset, whatever its cause, starts the counts at 0."""
+        self._kept_valid = False
+
+    def actuator_counts(self) -> tuple[int, int]:
+        """``(ma, mb)`` as the firmware counts them (the world's steps less the origin)."""
+        a, b = self.world.actuator_steps()
+        return (a - self._origin["A"], b - self._origin["B"])
 
     def receive(self, data: bytes) -> None:
         """Bytes from the host. Complete lines are acted on at ``clock.now()``."""
@@ -135,10 +198,20 @@ class TwinFirmware:
 
     # --- boot and time ------------------------------------------------------------------------
 
-    def _boot(self, *, announce_reset: bool) -> None:
+    def _boot(self, *, cause: ResetCause, first: bool = False) -> None:
         now = self._clock.now()
         self.world.advance_to(now)
         self.world.stop()
+        kept = cause not in COLD_CAUSES and self._kept_valid
+        if not kept:
+            # The counts start at 0 where the tendons and racks are now (rig.cpp's
+            # restore_positions writes a fresh kept copy of 0, 0).
+            a, b = self.world.actuator_steps()
+            self._origin = {"A": a, "B": b}
+            self._kept_valid = True
+            if not first:  # at the first power-up they read 0 anyway
+                self.world.zero_encoders()
+        self._goal = {}
         self._boot_s = now
         self._seq = 0
         self._rate_hz = self.params.sample_rate_hz
@@ -147,14 +220,16 @@ class TwinFirmware:
         self._watchdog_tripped = False
         self._watchdog_armed = False  # until the host first speaks, as the firmware does
         self._estopped = False
+        # A boot that lost the counts holds motion until the host has heard of it (ARM).
+        self._armed = kept or not self.params.arm
         self._pending_moves: dict[ActuatorName, int] = {}
         self._pending_slide: tuple[int, tuple[str, ...]] | None = None
         self._pending_home: tuple[int, tuple[SensorSide, ...]] | None = None
         self._homed: set[str] = set()  # racks whose encoder counts from their home switch
         self._decoder = p.LineDecoder(direction="host")
         self._send(self.hello())
-        if announce_reset:
-            self._send(p.Event("RESET", "boot"))
+        self.last_reset_detail = RESET_FLAG_NAMES[cause] + (KEPT_SUFFIX if kept else "")
+        self._send(p.Event("RESET", self.last_reset_detail))
 
     def _schedule_from(self, origin_s: float) -> None:
         """Samples due at ``origin + n / rate`` for n = 1, 2, ... (no drift from float sums)."""
@@ -189,7 +264,7 @@ class TwinFirmware:
         w = self.world
         rl, rr = w.rfs_adc()
         el, er = w.encoder_counts()
-        ma, mb = w.actuator_steps()
+        ma, mb = self.actuator_counts()
         t_ms = math.floor((self._next_sample_s - self._boot_s) * 1000.0 + 1e-6)
         self._send(p.Sample(self._seq, t_ms % p.SEQ_MODULUS, round(rl, 3), round(rr, 3),
                             el, er, ma, mb, self.flags))
@@ -202,6 +277,7 @@ class TwinFirmware:
         for act, ident in list(self._pending_moves.items()):
             if not self.world.actuator_moving(act):
                 del self._pending_moves[act]
+                self._stall_at_limit(act)
                 self._send(p.Done(ident))
         if self._pending_slide is not None:
             ident, sides = self._pending_slide
@@ -226,6 +302,14 @@ class TwinFirmware:
                 if not missed:
                     self._send(p.Done(ident))
 
+    def _stall_at_limit(self, act: ActuatorName) -> None:
+        """A MOVE that ran the tendon into the world's limit short of its target (the counts
+        offset by a restart at 0): the motor stalled there and skipped the rest of the steps,
+        which the firmware counted all the same."""
+        goal = self._goal.pop(act, None)
+        if goal is not None:
+            self._origin[act] = self.world.actuator_steps()[0 if act == "A" else 1] - goal
+
     def _trip_watchdog(self) -> None:
         self._watchdog_tripped = True
         self._halt()
@@ -233,6 +317,7 @@ class TwinFirmware:
 
     def _halt(self) -> None:
         self.world.stop()
+        self._goal.clear()  # stopped short: the count stays with the motor
         self._pending_moves.clear()
         self._pending_slide = None
         self._pending_home = None
@@ -247,7 +332,14 @@ class TwinFirmware:
         self.counters.commands += 1
         match item:
             case p.HelloRequest():
+                self._armed = True  # a host starting its session: it hears this boot's HELLO
                 self._send(self.hello())
+            case p.Arm(ident) if self.params.arm:
+                self._armed = True
+                self._send(p.Ack(ident, True))
+            case p.Move(ident) | p.Slide(ident) | p.Home(ident) if not self._armed:
+                self.counters.refused_unarmed += 1
+                self._send(p.Ack(ident, False, p.UNARMED_REASON))
             case p.Move(ident, actuator, target):
                 self._move(ident, actuator, target)
             case p.Stop(ident):
@@ -272,6 +364,8 @@ class TwinFirmware:
                 self._home(ident, side)
             case p.Ping(ident):
                 self._send(p.Ack(ident, True))
+            case p.Arm(ident):  # firmware from before ARM: an unknown command
+                self._send(p.Ack(ident, False, "unknown"))
             case _:  # a device message sent by the host: not a command
                 self.counters.malformed_lines += 1
 
@@ -280,7 +374,12 @@ class TwinFirmware:
             self._send(p.Ack(ident, False, "range"))
             return
         self._estopped = False
-        self.world.move_actuator(actuator, target)
+        world_target = min(target + self._origin[actuator], self.params.max_steps)
+        self.world.move_actuator(actuator, world_target)
+        if world_target != target + self._origin[actuator]:
+            self._goal[actuator] = target
+        else:
+            self._goal.pop(actuator, None)
         self._pending_moves[actuator] = ident  # replaces (and silences) an older id
         self._send(p.Ack(ident, True))
         self._check_motion()
@@ -325,7 +424,7 @@ class TwinFirmware:
         fields = body.split(",")
         if len(fields) >= 2 and fields[1].isdigit() and int(fields[1]) <= 2**31 - 1:
             known = fields[0] in ("HELLO", "MOVE", "STOP", "ZERO", "RATE", "SLIDE", "HOME",
-                                  "PING")
+                                  "PING", "ARM")
             self._send(p.Ack(int(fields[1]), False, "badargs" if known else "unknown"))
 
     def _host_alive(self) -> None:

@@ -3,8 +3,10 @@
 :class:`InProcessPortOpener` satisfies ``cdmsense.rig.port.PortOpener`` and its ports satisfy
 ``Port`` (structurally: the twin sits below the rig link in the layer contract and does not
 import it). Bytes cross in memory, through bounded buffers; with ``MonotonicClock(scale=...)``
-the whole twin runs sped up. Like an Arduino, the firmware reboots when a port is opened (and on
-replug), so a fresh port starts with HELLO.
+the whole twin runs sped up. Like an Arduino, the firmware reboots when a port is opened (DTR: an
+external reset, its counts kept) and on replug (``replug="power"`` by default: a USB-powered board
+restarts from power-on, its counts at 0; ``"dtr"``: a board with its own supply, reset again as
+the port opens), so a fresh port starts with HELLO.
 
 The exception a closed port raises is injectable: the composition root passes
 ``cdmsense.rig.port.PortClosed`` so the rig link sees exactly the error a real port gives; the
@@ -20,7 +22,13 @@ from dataclasses import dataclass
 
 from cdmsense.clock import Clock
 from cdmsense.sim.driver import FirmwareDriver, cancel_and_wait
-from cdmsense.sim.firmware import TwinFirmware
+from cdmsense.sim.firmware import (
+    REPLUG_CAUSES,
+    REPLUG_KINDS,
+    ReplugKind,
+    ResetCause,
+    TwinFirmware,
+)
 from cdmsense.sim.params import TwinParams
 from cdmsense.sim.world import TwinWorld
 
@@ -102,13 +110,17 @@ class InProcessPortOpener:
         *,
         reset_on_open: bool = True,
         reset_on_replug: bool = True,
+        replug: ReplugKind = "power",
         closed_error: ClosedError = TwinPortClosed,
         tx_buffer_bytes: int = TX_BUFFER_BYTES,
     ) -> None:
+        if replug not in REPLUG_KINDS:
+            raise ValueError(f"replug {replug!r} is not one of {', '.join(REPLUG_KINDS)}")
         self.driver = driver
         self.description = "in-process digital twin"
         self.reset_on_open = reset_on_open
         self.reset_on_replug = reset_on_replug
+        self.replug_kind: ReplugKind = replug
         self._closed_error = closed_error
         self._tx_limit = tx_buffer_bytes
         self._port: InProcessPort | None = None
@@ -143,15 +155,16 @@ class InProcessPortOpener:
             self._port._shut("unplugged")
             self._port = None
 
-    def replug(self) -> None:
-        """Plug the cable back in (the firmware reboots if ``reset_on_replug``)."""
+    def replug(self, kind: ReplugKind | None = None) -> None:
+        """Plug the cable back in: if ``reset_on_replug``, the firmware reboots as ``kind``
+        (default: the opener's ``replug``) says."""
         self._plugged = True
         if self.reset_on_replug:
-            self.driver.reset_firmware()
+            self.driver.reset_firmware(REPLUG_CAUSES[kind or self.replug_kind])
 
-    def reset_firmware(self) -> None:
-        """Press the reset button."""
-        self.driver.reset_firmware()
+    def reset_firmware(self, cause: ResetCause = "ext") -> None:
+        """Press the reset button (or restart the board for another ``cause``)."""
+        self.driver.reset_firmware(cause)
         self.driver.feed(b"")
 
     def _deliver(self, data: bytes) -> None:
@@ -181,6 +194,7 @@ async def running_inprocess_twin(
     *,
     closed_error: ClosedError = TwinPortClosed,
     reset_on_open: bool = True,
+    replug: ReplugKind = "power",
     tx_buffer_bytes: int = TX_BUFFER_BYTES,
 ) -> AsyncIterator[InProcessTwin]:
     """Build a twin on ``clock`` and run its driver for the duration of the ``async with``."""
@@ -188,7 +202,7 @@ async def running_inprocess_twin(
     firmware = TwinFirmware(world, clock, params)
     driver = FirmwareDriver(firmware, clock)
     opener = InProcessPortOpener(driver, closed_error=closed_error, reset_on_open=reset_on_open,
-                                 tx_buffer_bytes=tx_buffer_bytes)
+                                 replug=replug, tx_buffer_bytes=tx_buffer_bytes)
     task = asyncio.create_task(opener.run(), name="sim-inprocess-driver")
     try:
         yield InProcessTwin(world, firmware, driver, opener)

@@ -82,6 +82,9 @@ class TwinParams:
     watchdog_s: float = 2.0
     firmware_name: str = "CDMSense-Twin"
     firmware_version: str = "1.0.0"
+    # The ``arm`` capability: after a restart that lost its counts, motion waits for the host's
+    # ARM (docs/protocol.md, "Resets"). Off: firmware from before it, which moves at once.
+    arm: bool = True
 
     # --- trial-to-trial imperfections (all 0 by default: a perfectly repeatable rig) ---------
     # Drawn afresh each time the racks are placed (SLIDE or by hand: the start of every trial)
@@ -383,9 +386,10 @@ class TwinParams:
     @property
     def caps(self) -> tuple[str, ...]:
         """Capabilities announced in HELLO."""
-        if not self.slide:
-            return ()
-        return ("slide", "home") if self.home_switch else ("slide",)
+        racks: tuple[str, ...] = ()
+        if self.slide:
+            racks = ("slide", "home") if self.home_switch else ("slide",)
+        return (*racks, "arm") if self.arm else racks
 
 
 # The calibrated realistic profile (docs/simulator.md "The realistic profile", docs/training.md

@@ -8,8 +8,11 @@ the current pty and is re-pointed atomically (symlink to a temporary name, then 
 
 :meth:`PtyTwin.unplug` closes the pty like a pulled cable: the daemon's open descriptor hangs up
 and the symlink disappears; :meth:`PtyTwin.replug` makes a new pty and re-points the symlink, and
-reboots the firmware (``reset_on_replug``, as a real Arduino does). All I/O is non-blocking and
-driven by ``loop.add_reader``; :meth:`PtyTwin.run` cleans everything up when cancelled.
+reboots the firmware (``reset_on_replug``, as a real Arduino does): by default as a USB-powered
+board does, from power-on (``replug="power"``: its counts restart at 0 while the tendons stay
+pulled, ``EVT RESET,POR``); ``replug="dtr"`` is a board with its own supply, reset only by the host
+opening its port again (``EVT RESET,EXT_KEPT``, counts kept). All I/O is non-blocking and driven by
+``loop.add_reader``; :meth:`PtyTwin.run` cleans everything up when cancelled.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from cdmsense.sim.driver import FirmwareDriver
+from cdmsense.sim.firmware import REPLUG_CAUSES, REPLUG_KINDS, ReplugKind, ResetCause
 
 log = logging.getLogger(__name__)
 
@@ -38,11 +42,15 @@ class PtyTwin:
         link: Path | None = None,
         *,
         reset_on_replug: bool = True,
+        replug: ReplugKind = "power",
         on_new_pty: Callable[[str], None] | None = None,
     ) -> None:
+        if replug not in REPLUG_KINDS:
+            raise ValueError(f"replug {replug!r} is not one of {', '.join(REPLUG_KINDS)}")
         self.driver = driver
         self.link = link
         self.reset_on_replug = reset_on_replug
+        self.replug_kind: ReplugKind = replug
         self._on_new_pty = on_new_pty
         self._master: int | None = None
         self._slave: int | None = None
@@ -83,19 +91,21 @@ class PtyTwin:
         """Pull the cable: close the pty (the daemon's port fails) and remove the symlink."""
         self._close_pty(remove_link=True)
 
-    def replug(self) -> str:
-        """Plug back in: a new pty, the symlink re-pointed at it; its slave path."""
+    def replug(self, kind: ReplugKind | None = None) -> str:
+        """Plug back in: a new pty, the symlink re-pointed at it; its slave path. The firmware
+        reboots as ``kind`` (default: the twin's ``replug``) says."""
         if self._master is not None:
             self._close_pty(remove_link=False)
         if self.reset_on_replug:
-            self.driver.reset_firmware()
+            self.driver.reset_firmware(REPLUG_CAUSES[kind or self.replug_kind])
         path = self._open_pty()
         self._attach()
         return path
 
-    def reset_firmware(self) -> None:
-        """Press the reset button: the firmware reboots and says HELLO."""
-        self.driver.reset_firmware()
+    def reset_firmware(self, cause: ResetCause = "ext") -> None:
+        """Press the reset button (or restart the board for another ``cause``, e.g.
+        ``"brownout"``): the firmware reboots and says HELLO, then EVT RESET."""
+        self.driver.reset_firmware(cause)
         self.driver.feed(b"")  # wake the driver so the boot output goes out now
 
     # --- internals ----------------------------------------------------------------------------

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from cdmsense.clock import Clock, MonotonicClock
 from cdmsense.sim.driver import FirmwareDriver
-from cdmsense.sim.firmware import TwinFirmware
+from cdmsense.sim.firmware import ReplugKind, TwinFirmware
 from cdmsense.sim.params import TwinParams
 from cdmsense.sim.pty import PtyTwin
 from cdmsense.sim.world import TwinWorld
@@ -30,6 +30,7 @@ def build_pty_twin(
     clock: Clock,
     *,
     reset_on_replug: bool = True,
+    replug: ReplugKind = "power",
     announce: Callable[[str], None] | None = None,
 ) -> PtyTwin:
     """World, firmware and driver on ``clock``, behind a :class:`PtyTwin` (pty not yet open).
@@ -47,7 +48,8 @@ def build_pty_twin(
             say(f"sim-rig: twin firmware on {path}"
                 + (f" (link {link} -> {path})" if link is not None else ""))
 
-    return PtyTwin(driver, link, reset_on_replug=reset_on_replug, on_new_pty=on_new)
+    return PtyTwin(driver, link, reset_on_replug=reset_on_replug, replug=replug,
+                   on_new_pty=on_new)
 
 
 async def run_sim_rig(

@@ -33,6 +33,7 @@ HOST_MESSAGES: list[p.HostMessage] = [
     p.Slide(7, "B", -20),
     p.Home(9, "R"),
     p.Ping(8),
+    p.Arm(10),
 ]
 
 

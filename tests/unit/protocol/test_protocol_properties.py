@@ -33,6 +33,7 @@ host_messages = st.one_of(
     st.builds(p.Slide, ids, st.sampled_from(["L", "R", "B"]), st.integers(-10_000, 10_000)),
     st.builds(p.Home, ids, st.sampled_from(["L", "R", "B"])),
     st.builds(p.Ping, ids),
+    st.builds(p.Arm, ids),
 )
 
 
@@ -42,7 +43,7 @@ def test_arbitrary_bytes_never_raise(data: bytes) -> None:
         out = p.LineDecoder(direction).feed(data)  # type: ignore[arg-type]
         assert all(isinstance(o, p.LineError | p.Hello | p.Sample | p.Ack | p.Done | p.Event
                               | p.HelloRequest | p.Move | p.Stop | p.Zero | p.Rate | p.Slide
-                              | p.Home | p.Ping) for o in out)
+                              | p.Home | p.Ping | p.Arm) for o in out)
 
 
 @given(device_messages)

@@ -22,10 +22,11 @@ from cdmsense.sim.world import TwinWorld
 
 LOADED = TwinParams.realistic(5, obstacle_mm=(40.0, 80.0, 12.0),
                               actuator_speed_steps_s=1500.0)
-# (clock time s, host message): a bend into the block, a slide, back, with pings for the
-# watchdog in between.
+# (clock time s, host message): the ARM a host sends after the first power-up, a bend into the
+# block, a slide, back, with pings for the watchdog in between.
 SCRIPT: list[tuple[float, p.HostMessage]] = [
-    (0.2, p.Ping(1)), (0.3, p.Move(2, "A", 1440)), (1.2, p.Ping(3)), (1.4, p.Slide(4, "B", 400)),
+    (0.1, p.Arm(10)), (0.2, p.Ping(1)), (0.3, p.Move(2, "A", 1440)), (1.2, p.Ping(3)),
+    (1.4, p.Slide(4, "B", 400)),
     (2.0, p.Ping(5)), (2.1, p.Move(6, "A", 300)), (2.9, p.Ping(7)), (3.0, p.Move(8, "A", 0)),
     (3.8, p.Ping(9)),
 ]
@@ -79,7 +80,7 @@ async def test_a_reset_while_stepping_in_a_thread_reboots_and_the_twin_answers()
     out = bytearray()
     task = asyncio.create_task(driver.run(out.extend))
     try:
-        driver.feed(p.encode(p.Move(1, "A", 1440)))
+        driver.feed(p.encode(p.Arm(2)) + p.encode(p.Move(1, "A", 1440)))
         async with asyncio.timeout(30):
             while b"DONE" not in out:
                 await asyncio.sleep(0)

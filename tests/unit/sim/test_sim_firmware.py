@@ -17,20 +17,26 @@ from cdmsense.sim.world import TwinWorld
 
 P = TwinParams()
 PING_BASE = 1_000_000  # ids of the keep-alive pings Host.run sends
+ARM_ID = 999_999  # the id of the ARM Host.send puts before each command
 
 
 class Host:
-    """Drives a firmware like the daemon would, decoding everything it says."""
+    """Drives a firmware like the daemon would, decoding everything it says. ``arm``: each
+    ``send`` starts with an ARM (its ACK left out of what is read), as a host that has heard
+    every restart would; the gate after a restart (docs/protocol.md, "Resets") is tested in
+    tests/unit/sim/test_twin_reset_causes.py."""
 
-    def __init__(self, params: TwinParams = P) -> None:
+    def __init__(self, params: TwinParams = P, arm: bool = True) -> None:
         self.clock = ManualClock()
         self.world = TwinWorld(params, self.clock)
         self.fw = TwinFirmware(self.world, self.clock, params)
         self.decoder = p.LineDecoder(direction="device")
         self._ping_id = PING_BASE
+        self.arm = arm
 
     def send(self, *messages: p.HostMessage) -> list[p.DeviceMessage]:
-        self.fw.receive(b"".join(p.encode(m) for m in messages))
+        armed = (p.Arm(ARM_ID),) if self.arm else ()
+        self.fw.receive(b"".join(p.encode(m) for m in (*armed, *messages)))
         return self.read()
 
     def send_raw(self, data: bytes) -> list[p.DeviceMessage]:
@@ -59,7 +65,8 @@ class Host:
         for item in self.decoder.feed(self.fw.poll()):
             assert not isinstance(item, p.LineError), item  # the firmware never sends junk
             assert isinstance(item, p.Hello | p.Sample | p.Ack | p.Done | p.Event)
-            out.append(item)
+            if item != p.Ack(ARM_ID, True):
+                out.append(item)
         return out
 
 
@@ -73,10 +80,16 @@ def samples(messages: list[p.DeviceMessage]) -> list[p.Sample]:
 
 def test_hello_at_boot_and_on_request_with_caps() -> None:
     host = Host()
-    assert host.read() == [p.Hello("CDMSense-Twin", "1.0.0", 1, ("slide", "home"))]
-    assert host.send(p.HelloRequest()) == [p.Hello("CDMSense-Twin", "1.0.0", 1, ("slide", "home"))]
+    # The first power-up: HELLO, then the reset's cause, as the rig firmware sends them.
+    caps = ("slide", "home", "arm")
+    assert host.read() == [p.Hello("CDMSense-Twin", "1.0.0", 1, caps), p.Event("RESET", "POR")]
+    assert host.send(p.HelloRequest()) == [p.Hello("CDMSense-Twin", "1.0.0", 1, caps)]
     bare = Host(dataclasses.replace(P, slide=False))
-    assert bare.read() == [p.Hello("CDMSense-Twin", "1.0.0", 1, ())]
+    assert bare.read() == [p.Hello("CDMSense-Twin", "1.0.0", 1, ("arm",)),
+                           p.Event("RESET", "POR")]
+    older = Host(dataclasses.replace(P, arm=False), arm=False)  # firmware from before ARM
+    assert older.read()[0] == p.Hello("CDMSense-Twin", "1.0.0", 1, ("slide", "home"))
+    assert older.send(p.Arm(4)) == [p.Ack(4, False, "unknown")]
 
 
 def test_samples_at_20_hz_with_seq_and_device_time() -> None:
@@ -326,8 +339,8 @@ def test_reset_reboots_seq_hello_and_event() -> None:
     host.run(0.5)
     host.fw.reset()
     boot = host.read()
-    assert boot == [p.Hello("CDMSense-Twin", "1.0.0", 1, ("slide", "home")),
-                    p.Event("RESET", "boot")]
+    assert boot == [p.Hello("CDMSense-Twin", "1.0.0", 1, ("slide", "home", "arm")),
+                    p.Event("RESET", "EXT_KEPT")]  # the reset button: the counts kept
     after = host.run(0.1)
     assert [s.seq for s in samples(after)] == [0, 1]
     assert [s.t_ms for s in samples(after)] == [50, 100]  # default rate again
