@@ -11,7 +11,15 @@ stateless fast model in the same run; both daemon paths also in thread CPU time 
 p99 on a shared machine measures its load). Ratios are to the paper fp32 model in this run and to
 the paper's 1.16 ms.
 
-    .venv/bin/python bench/inference.py [--models models] [--calls 20000] [--json]
+Paced (``--paced-calls``, 0 to skip): the daemon does not call a model back to back but once per
+sample, 50 ms apart at 20 Hz (``--gap-ms``). The same calls are timed that way too, beside a
+reference with no ONNX in it (three 128×128 float32 matrix products in numpy, back to back and
+paced, in the same run, and paced with the gap spent busy instead of asleep): when the reference
+slows down as much as the models after a gap, what the daemon pays is the machine's (its caches
+and cores after other work or idling), not ONNX Runtime's or the daemon's code.
+
+    .venv/bin/python bench/inference.py [--models models] [--calls 20000] [--paced-calls 200]
+        [--gap-ms 50] [--json]
 """
 
 from __future__ import annotations
@@ -29,7 +37,7 @@ import numpy as np
 
 from cdmsense.estimator import Estimator, OnnxModel
 from cdmsense.estimator.state import HistoryOnnxModel, load_model
-from cdmsense.estimator.timing import cpu_time_calls, time_calls
+from cdmsense.estimator.timing import cpu_time_calls, time_calls, time_paced_calls
 
 PAPER_LATENCY_US = 1160.0
 REPO = Path(__file__).resolve().parents[1]
@@ -109,6 +117,18 @@ def run(models_dir: Path, calls: int) -> list[dict[str, Any]]:
         t = time_calls(predict, x, calls)
         rows.append({"what": f"Estimator.predict ({est.active_name})", "width": None,
                      "precision": "", "outputs": None, **t})
+        # As the daemon builds it: the thread's CPU clock read around each estimate (for the
+        # status's cpu_p99_us), outside the estimate's own timed window but inside this one.
+        est_cpu = Estimator([models_dir], active=est.active_name, cpu_clock=True)
+
+        def predict_cpu(a: float, b: float, c: float, d: float) -> object:
+            nonlocal i
+            i += 1
+            return est_cpu.predict(a, b, c, d, rows_in[i % len(rows_in)][4])
+
+        t = time_calls(predict_cpu, x, calls)
+        rows.append({"what": f"Estimator.predict ({est.active_name}, +CPU clock)",
+                     "width": None, "precision": "", "outputs": None, **t})
     rows.extend(daemon_paths_cpu(models_dir, x, calls))
     if (models_dir / "depth.onnx").is_file():
         # The depth model as the stream calls it: every sample, at any depth (here between the
@@ -127,6 +147,43 @@ def run(models_dir: Path, calls: int) -> list[dict[str, Any]]:
                                x_any, calls)
                 rows.append({"what": f"Estimator (depth {label})", "width": None,
                              "precision": "", "outputs": None, **t})
+    return rows
+
+
+def paced(models_dir: Path, calls: int, gap_ms: float) -> list[dict[str, Any]]:
+    """The daemon's pace: each call ``gap_ms`` after the last, for the estimator paths the
+    stream uses (the depth model with its partner, and the active model), each also back to
+    back in the same run, beside the numpy reference (no ONNX) timed both ways."""
+    x_any = _inputs_any_depth()
+    rng = np.random.default_rng(2)
+    w = rng.standard_normal((128, 128)).astype(np.float32) / 11.3
+    v = rng.standard_normal((1, 128)).astype(np.float32)
+
+    def reference(a: float, b: float, c: float, d: float) -> object:
+        return np.tanh(v @ w @ w @ w)
+
+    paths: list[tuple[str, Any]] = [("numpy: three 128x128 matmuls (no ONNX)", reference)]
+    if (models_dir / "depth.onnx").is_file():
+        depth_est = Estimator([models_dir], active="depth")
+        kind = str(depth_est.status().get("intervals") or "")
+        label = "depth + partner" if kind.startswith("per reading") else "depth"
+        paths.append((f"Estimator ({label})",
+                      lambda a, b, c, d: depth_est.predict(a, b, c, d, 3)))
+    fast = models_dir / "fast.onnx"
+    if fast.is_file():
+        fast_est = Estimator([models_dir], active=fast)
+        paths.append(("Estimator (fast)", lambda a, b, c, d: fast_est.predict(a, b, c, d, 3)))
+    rows = []
+    for label, call in paths:
+        tight = time_calls(call, x_any, max(calls * 10, 2000))
+        slow = time_paced_calls(call, x_any, calls, gap_ms / 1000.0)
+        timed = [("back to back", tight), (f"{gap_ms:g} ms apart", slow)]
+        if call is reference:  # the same gap spent busy: the CPU never idles
+            timed.append((f"{gap_ms:g} ms apart, busy between",
+                          time_paced_calls(call, x_any, calls, gap_ms / 1000.0, spin=True)))
+        for pace, t in timed:
+            rows.append({"what": f"{label}, {pace}", "width": None, "precision": "",
+                         "outputs": None, "base_p50_us": tight["p50_us"], **t})
     return rows
 
 
@@ -195,24 +252,44 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def paced_table(rows: list[dict[str, Any]]) -> str:
+    """Each path's paced row beside its back-to-back row: the slowdown a gap costs."""
+    head = f"{'what':58} {'p50 µs':>8} {'p99 µs':>8} {'p50 vs back to back':>20}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        ratio = r["p50_us"] / r["base_p50_us"]
+        lines.append(f"{r['what']:58} {r['p50_us']:8.1f} {r['p99_us']:8.1f} {ratio:19.1f}×")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", type=Path, default=REPO / "models",
                         help="folder of ONNX models with sidecars [models/]")
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per model")
+    parser.add_argument("--paced-calls", type=int, default=200,
+                        help="calls timed at the daemon's pace per path, 0 to skip [200]")
+    parser.add_argument("--gap-ms", type=float, default=50.0,
+                        help="time between paced calls, ms (50: one sample at 20 Hz) [50]")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = parser.parse_args(argv)
     if not any(args.models.glob("*.onnx")):
         print(f"no models in {args.models}: run `make model` first", file=sys.stderr)
         return 1
     rows = run(args.models, args.calls)
+    paced_rows = paced(args.models, args.paced_calls, args.gap_ms) if args.paced_calls else []
     if args.json:
-        print(json.dumps({"rows": rows, "paper_latency_us": PAPER_LATENCY_US,
+        print(json.dumps({"rows": rows, "paced": paced_rows, "gap_ms": args.gap_ms,
+                          "paper_latency_us": PAPER_LATENCY_US,
                           "cpu_count": os.cpu_count()}, indent=2))
     else:
         print(f"one estimate per call, one thread, {args.calls} calls per model "
               f"(os.cpu_count()={os.cpu_count()}, load avg {os.getloadavg()[0]:.2f})")
         print(table(rows))
+        if paced_rows:
+            print(f"\nat the daemon's pace: {args.paced_calls} calls {args.gap_ms:g} ms apart, "
+                  "each beside the same calls back to back")
+            print(paced_table(paced_rows))
     return 0
 
 

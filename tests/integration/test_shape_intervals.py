@@ -18,7 +18,7 @@ from websockets.asyncio.client import connect
 from cdmsense.config import Settings
 from cdmsense.estimator.intervals import partner_of, radii_of
 from cdmsense.estimator.model import OnnxModel
-from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.daemon import FAST_TWIN, DaemonProcess, running_daemon, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -39,6 +39,8 @@ async def answered_frame(daemon: DaemonProcess, timeout_s: float = 20.0) -> dict
     raise AssertionError("no frame with a current estimate")
 
 
+# The daemons' twins run 10x fast (FAST_TWIN): these tests are about what a frame carries, and
+# the racks' slide to section 2 (3.7 s at 1x) was most of their time.
 def at_section_2(daemon: DaemonProcess, client: httpx.Client) -> None:
     assert wait_until(lambda: client.get("/api/status").json()["rig"]["connected"], 15)
     moved = client.post("/api/rig/slide", json={"side": "B", "target": SECTION_2, "wait": True},
@@ -48,7 +50,8 @@ def at_section_2(daemon: DaemonProcess, client: httpx.Client) -> None:
 
 async def test_the_depth_model_without_a_camera_gives_all_joints_with_their_radii(
         tmp_path: Path) -> None:
-    with running_daemon(tmp_path, "--rig", "sim", "--camera", "none") as daemon, \
+    with running_daemon(tmp_path, "--rig", "sim", "--camera", "none",
+                        env=FAST_TWIN) as daemon, \
             daemon.client() as client:
         at_section_2(daemon, client)
         frame = await answered_frame(daemon)
@@ -80,7 +83,8 @@ async def test_a_model_without_a_calibration_gives_no_radius(tmp_path: Path) -> 
     sidecar.pop("intervals")
     sidecar["name"] = "plain"
     (user / "plain.json").write_text(json.dumps(sidecar))
-    with running_daemon(tmp_path, "--rig", "sim", "--model", str(user / "plain.onnx")) as daemon, \
+    with running_daemon(tmp_path, "--rig", "sim", "--model", str(user / "plain.onnx"),
+                        env=FAST_TWIN) as daemon, \
             daemon.client() as client:
         at_section_2(daemon, client)
         frame = await answered_frame(daemon)

@@ -185,6 +185,10 @@ class _Active:
     # Radii that follow the reading (estimator.intervals.PartnerRadii) and the model they ask.
     partner_radii: PartnerRadii | None = None
     partner: OnnxModel | None = None
+    # The partner's calls, this activation's alone: a model without a partner shows none.
+    partner_latency: LatencyHistogram | None = None
+    # The calling thread's CPU time per estimate (``cpu_clock``): this activation's alone.
+    cpu: LatencyHistogram | None = None
 
 
 class Estimator:
@@ -192,8 +196,14 @@ class Estimator:
 
     def __init__(self, model_dirs: Sequence[Path], *, active: str | Path | None = None,
                  threads: int = 1, budget_us: float = DEFAULT_BUDGET_US,
-                 window: int = 4096, preferred: Sequence[str] = PREFERRED) -> None:
+                 window: int = 4096, preferred: Sequence[str] = PREFERRED,
+                 cpu_clock: bool = False) -> None:
         self.model_dirs = [Path(d) for d in model_dirs]
+        # Also read the thread's CPU clock around each estimate: when the wall-clock p99 leaves
+        # the budget, it tells a slow model from a call that waited for a core. The reads
+        # (~1 µs each here, a system call) sit outside the timed window, so the latency
+        # figures do not include them; the daemon turns it on.
+        self.cpu_clock = cpu_clock
         self.threads = threads
         self.budget_us = budget_us
         self._window = window
@@ -202,8 +212,6 @@ class Estimator:
         self._shadowed: dict[str, tuple[Path, ...]] = {}
         self._histograms: dict[str, LatencyHistogram] = {}
         self._active: _Active | None = None
-        # The partner's calls (radii that follow the reading), whichever model is active.
-        self._partner_latency = LatencyHistogram(window)
         self._over_budget = False
         self.budget_warnings = 0
         self.calls = 0
@@ -304,7 +312,9 @@ class Estimator:
             hist = self._histograms.setdefault(model.name, LatencyHistogram(self._window))
             previous = self.active_name
             self._active = _Active(model, hist, model.sidecar.all_joints, history,
-                                   radii_of(model.sidecar.raw, model.name), rule, partner)
+                                   radii_of(model.sidecar.raw, model.name), rule, partner,
+                                   None if partner is None else LatencyHistogram(self._window),
+                                   LatencyHistogram(self._window) if self.cpu_clock else None)
             self._over_budget = False
             if model.name not in self._entries:
                 self._entries[model.name] = ModelEntry(model.name, path, True, None,
@@ -360,6 +370,8 @@ class Estimator:
                                 f"{', '.join(str(d) for d in self.model_dirs)})")
         if not 1 <= section <= 5:
             raise ValueError(f"section {section} outside 1..5")
+        cpu = active.cpu
+        c0 = time.thread_time_ns() if cpu is not None else 0
         t0 = time.perf_counter_ns()
         model = active.model
         # A history model has no depth input (estimator.state): it gets the four readings.
@@ -367,19 +379,22 @@ class Estimator:
                if depth_mm is not None and isinstance(model, OnnxModel)
                else model.predict_one(rl, rr, el_mm, er_mm))
         latency_us = (time.perf_counter_ns() - t0) / 1000.0
+        if cpu is not None:
+            cpu.record((time.thread_time_ns() - c0) / 1000.0)
         active.latency.record(latency_us)
         self.calls += 1
         if self.calls % BUDGET_CHECK_EVERY == 0:
             self._check_budget(active)
         radii = active.radii or _NO_RADII
-        if active.partner is not None and active.partner_radii is not None:
+        if (active.partner is not None and active.partner_radii is not None
+                and active.partner_latency is not None):
             # Radii that follow the reading. The estimate is complete without them, so the
             # partner's call is timed on its own (status: intervals_p50_us, intervals_p99_us),
             # not against the estimate's budget; the stream's frame latency includes both.
             t1 = time.perf_counter_ns()
             other = active.partner.predict_one(rl, rr, el_mm, er_mm, depth_mm)
             radii = active.partner_radii.radii(out, other)
-            self._partner_latency.record((time.perf_counter_ns() - t1) / 1000.0)
+            active.partner_latency.record((time.perf_counter_ns() - t1) / 1000.0)
         if active.all_joints:
             joints = tuple(JointEstimate(k + 1, float(out[2 * k]), float(out[2 * k + 1]),
                                          radii[k]) for k in range(5))
@@ -421,6 +436,8 @@ class Estimator:
     def status(self) -> dict[str, Any]:
         active = self._active
         hist = None if active is None else active.latency
+        partner_latency = None if active is None else active.partner_latency
+        cpu = None if active is None else active.cpu
         sc = {} if active is None else active.model.sidecar.raw
         return {
             "active": None if active is None else active.model.name,
@@ -428,6 +445,10 @@ class Estimator:
             "outputs": sc.get("output_joints"),
             "p50_us": None if hist is None else hist.recent_quantile_us(0.5),
             "p99_us": None if hist is None else hist.recent_quantile_us(0.99),
+            # The same calls' CPU time on their thread (null unless cpu_clock): far below
+            # p99_us, the rest of p99_us was the call waiting for a core, not the model.
+            "cpu_p50_us": None if cpu is None else cpu.recent_quantile_us(0.5),
+            "cpu_p99_us": None if cpu is None else cpu.recent_quantile_us(0.99),
             "calls": 0 if hist is None else hist.count,
             "budget_us": self.budget_us,
             "over_budget": self._over_budget,
@@ -437,8 +458,10 @@ class Estimator:
             "history_resets": None if active is None or active.history is None
             else dict(active.history.by_reason),
             "intervals": _intervals_kind(active),
-            "intervals_p50_us": self._partner_latency.recent_quantile_us(0.5),
-            "intervals_p99_us": self._partner_latency.recent_quantile_us(0.99),
+            "intervals_p50_us": None if partner_latency is None
+            else partner_latency.recent_quantile_us(0.5),
+            "intervals_p99_us": None if partner_latency is None
+            else partner_latency.recent_quantile_us(0.99),
         }
 
     def collect_metrics(self) -> Iterator[Metric]:

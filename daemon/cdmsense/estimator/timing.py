@@ -14,7 +14,8 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def _timed_calls(call: Callable[[float, float, float, float], object], inputs: FloatArray,
-                 repeats: int, warmup: int, clock: Callable[[], int]) -> dict[str, float]:
+                 repeats: int, warmup: int, clock: Callable[[], int],
+                 gap_s: float = 0.0, spin: bool = False) -> dict[str, float]:
     rows = [tuple(float(v) for v in r) for r in np.asarray(inputs).reshape(-1, 4)]
     n = len(rows)
     for i in range(warmup):
@@ -25,6 +26,12 @@ def _timed_calls(call: Callable[[float, float, float, float], object], inputs: F
         t0 = clock()
         call(a, b, c, d)
         out[i] = (clock() - t0) / 1000.0
+        if gap_s and spin:
+            end = time.perf_counter() + gap_s
+            while time.perf_counter() < end:
+                pass
+        elif gap_s:
+            time.sleep(gap_s)
     return {"p50_us": float(np.percentile(out, 50)), "p90_us": float(np.percentile(out, 90)),
             "p99_us": float(np.percentile(out, 99)), "mean_us": float(out.mean()),
             "calls": repeats}
@@ -34,6 +41,16 @@ def time_calls(call: Callable[[float, float, float, float], object], inputs: Flo
                repeats: int, warmup: int = 200) -> dict[str, float]:
     """p50/p90/p99/mean (µs) of ``call(rl, rr, el, er)`` over ``repeats`` calls cycling inputs."""
     return _timed_calls(call, inputs, repeats, warmup, time.perf_counter_ns)
+
+
+def time_paced_calls(call: Callable[[float, float, float, float], object], inputs: FloatArray,
+                     repeats: int, gap_s: float, warmup: int = 5,
+                     spin: bool = False) -> dict[str, float]:
+    """As ``time_calls`` but ``gap_s`` seconds apart, as the daemon calls a model (one
+    estimate per sample: 50 ms at 20 Hz), the gap slept (as the daemon's loop waits) or, with
+    ``spin``, spent busy (the CPU never idles). Back to back, a call finds its weights and code
+    in the core's caches; after a gap it finds what ran (or idled) meanwhile."""
+    return _timed_calls(call, inputs, repeats, warmup, time.perf_counter_ns, gap_s, spin)
 
 
 def time_model(model: OnnxModel, inputs: FloatArray, repeats: int = 5000) -> dict[str, float]:

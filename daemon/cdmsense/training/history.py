@@ -232,20 +232,28 @@ def train_history(data: Dataset | Path, out_dir: Path, config: TrainConfig = HIS
 def write_figures(path: Path, fitted: Fitted, test: list[Trial]) -> list[Path]:
     """Fig. 6 (training), 7 (scans) and, when the test trials allow it, 8 (shapes) beside the
     model, as for the stateless ones; the ONNX model fed each test trial row by row."""
-    from cdmsense.estimator.state import HistoryOnnxModel
-    from cdmsense.training.evaluate import figure_data
-    from cdmsense.training.plots import plot_scans, plot_shapes, plot_training
+    from cdmsense.training.plots import plot_training
 
     name = path.stem
     out = [plot_training(fitted.history, path.with_name(f"{name}.fig6.png"),
                          f"{name} (width {fitted.net.width}, history)", fitted.best_epoch)]
-    model = HistoryOnnxModel(path)
-    scans, shapes = figure_data(test, "fast", model.predict_sequence)
-    title = f"{name} on its test trials ({len(test)}), fed row by row"
+    return out + figures_on_test_trials(
+        path, test, f"{name} on its test trials ({len(test)}), fed row by row")
+
+
+def figures_on_test_trials(path: Path, test: list[Trial], title: str) -> list[Path]:
+    """Fig. 7 (scans) and, when the test trials allow it, 8 (shapes) of the history model at
+    ``path``, fed each test trial row by row as the daemon feeds it."""
+    from cdmsense.estimator.state import HistoryOnnxModel
+    from cdmsense.training.evaluate import figure_data
+    from cdmsense.training.plots import plot_scans, plot_shapes
+
+    scans, shapes = figure_data(test, "fast", HistoryOnnxModel(path).predict_sequence)
+    out = []
     if scans:
-        out.append(plot_scans(scans, path.with_name(f"{name}.fig7.png"), title))
+        out.append(plot_scans(scans, path.with_name(f"{path.stem}.fig7.png"), title))
     if shapes:
-        out.append(plot_shapes(shapes, path.with_name(f"{name}.fig8.png"), title))
+        out.append(plot_shapes(shapes, path.with_name(f"{path.stem}.fig8.png"), title))
     return out
 
 

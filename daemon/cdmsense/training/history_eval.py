@@ -273,10 +273,11 @@ def timing(history: HistoryOnnxModel, fast: OnnxModel | None, x: FloatArray, cal
                             time_calls(history.predict_one, x, calls)}
     if fast is not None:
         rows["fast (OnnxModel.predict_one, stateless)"] = time_calls(fast.predict_one, x, calls)
-        stateless = Estimator([fast.path.parent], active=fast.path)
+        # cpu_clock: as the daemon builds its estimator (compose.build_services).
+        stateless = Estimator([fast.path.parent], active=fast.path, cpu_clock=True)
         rows["fast (Estimator.predict, stateless)"] = time_calls(
             lambda a, b, c, d: stateless.predict(a, b, c, d, 3), x, calls)
-    est = Estimator([history.path.parent], active=history.path)
+    est = Estimator([history.path.parent], active=history.path, cpu_clock=True)
     seq = 0
 
     def daemon_call(a: float, b: float, c: float, d: float) -> object:

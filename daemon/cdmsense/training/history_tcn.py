@@ -411,23 +411,15 @@ def train_tcn_history(data: Any, out_dir: Any, config: TrainConfig, *, name: str
 def write_figures(path: Any, test: list[Trial], fitted: FittedTcn | None = None) -> list[Any]:
     """Fig. 6 (training, when ``fitted`` has its curve), 7 (scans) and, when the test trials
     allow it, 8 (shapes) beside the model, the ONNX model fed each test trial row by row."""
-    from cdmsense.estimator.state import HistoryOnnxModel
-    from cdmsense.training.evaluate import figure_data
-    from cdmsense.training.plots import plot_scans, plot_shapes, plot_training
+    from cdmsense.training.plots import plot_training
 
     name = path.stem
     out = []
     if fitted is not None and fitted.history is not None and fitted.history.epoch:
         out.append(plot_training(fitted.history, path.with_name(f"{name}.fig6.png"),
                                  f"{name} (TCN, head width 128)", fitted.best_epoch))
-    model = HistoryOnnxModel(path)
-    scans, shapes = figure_data(test, "fast", model.predict_sequence)
-    title = f"{name} (TCN) on its test trials ({len(test)}), fed row by row"
-    if scans:
-        out.append(plot_scans(scans, path.with_name(f"{name}.fig7.png"), title))
-    if shapes:
-        out.append(plot_shapes(shapes, path.with_name(f"{name}.fig8.png"), title))
-    return out
+    return out + history.figures_on_test_trials(
+        path, test, f"{name} (TCN) on its test trials ({len(test)}), fed row by row")
 
 
 def main(argv: list[str] | None = None) -> int:

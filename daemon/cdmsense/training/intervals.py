@@ -279,14 +279,15 @@ def coverage_markdown(report: dict[str, Any]) -> str:
         t = cov["total"]
         ci = t["ci95"]
         radii = " / ".join("–" if r is None else f"{r:.2f}" for r in cov["radius_mm"])
-        per = " / ".join(_pct(j) for j in cov["joints"])
+        per = " / ".join(percent_cell(j) for j in cov["joints"])
         ci_text = f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else ""
         lines.append(f"| {row['model']} | {radii} | {100 * t['coverage']:.1f} %{ci_text} | "
                      f"{per} | {t['n_trials']} |")
     return "\n".join(lines)
 
 
-def _pct(part: dict[str, Any]) -> str:
+def percent_cell(part: dict[str, Any]) -> str:
+    """A coverage part as a table cell: ``91 [88, 94]`` (percent, its 95 % CI), ``–`` when empty."""
     if part["coverage"] is None:
         return "–"
     ci = part["ci95"]

@@ -51,7 +51,12 @@ from cdmsense.estimator.intervals import INTERVAL_LEVEL, N_JOINTS
 from cdmsense.shape.fusion import ReadingModel, ScanFusion
 from cdmsense.shape.fusion_intervals import candidate_radii
 from cdmsense.training.dataset import Trial, load_dataset
-from cdmsense.training.intervals import TARGET_COVERAGE, conformal_radius, coverage
+from cdmsense.training.intervals import (
+    TARGET_COVERAGE,
+    conformal_radius,
+    coverage,
+    percent_cell,
+)
 from cdmsense.training.scan_fusion import ROW_PERIOD_S, swept_rows
 from cdmsense.training.stats import ErrorTable, error_table
 from cdmsense.trials.scan_plan import SCAN_DEPTHS, SCAN_MAX_MM, SCAN_MIN_MM
@@ -411,7 +416,7 @@ def markdown(report: dict[str, Any]) -> str:
             t = cov["total"]
             ci = t["ci95"]
             ci_text = f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if ci else ""
-            per = " / ".join(_percent(j) for j in cov["joints"])
+            per = " / ".join(percent_cell(j) for j in cov["joints"])
             radii = " / ".join(f"{r:.2f}" for r in cov["radius_mm"])
             lines.append(f"| {name} | {label} | {100 * t['coverage']:.1f} %{ci_text} | {per} | "
                          f"{radii} | {t['n_trials']} |")
@@ -439,13 +444,6 @@ def markdown_before_after(report: dict[str, Any]) -> str:
             lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
-
-def _percent(part: dict[str, Any]) -> str:
-    if part["coverage"] is None:
-        return "–"
-    ci = part["ci95"]
-    return f"{100 * part['coverage']:.0f}" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
-                                              if ci else "")
 
 
 def named_campaign(item: str) -> tuple[str, Path]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -155,6 +156,33 @@ def test_status_latency_and_budget_warning(make_model: ModelFactory, tmp_path: P
     assert 0 < s["p50_us"] <= s["p99_us"]
     assert s["warnings"] == 1 and s["over_budget"]
     assert sum("over the" in r.message for r in caplog.records) == 1  # once, not per check
+
+
+def test_the_cpu_clock_tells_a_slow_model_from_a_call_that_waited(
+        make_model: ModelFactory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    make_model("m")
+    plain = Estimator([tmp_path], active="m")
+    plain.predict(1, 2, 3, 4, 1)
+    assert plain.status()["cpu_p50_us"] is None and plain.status()["cpu_p99_us"] is None
+    est = Estimator([tmp_path], active="m", cpu_clock=True, window=20)
+    for _ in range(20):
+        est.predict(1, 2, 3, 4, 1)
+    s = est.status()
+    assert 0 < s["cpu_p50_us"] <= s["cpu_p99_us"]
+    # A call that waits (here asleep: off the CPU, as a thread waiting for a core is) shows in
+    # the wall-clock figures and not in the CPU ones.
+    model = est._active.model  # type: ignore[union-attr]
+    compute = model.predict_one
+
+    def waits(*args: float) -> object:
+        time.sleep(0.003)
+        return compute(*args)
+
+    monkeypatch.setattr(model, "predict_one", waits)
+    for _ in range(20):  # the window's 20 calls, all of them waiting
+        est.predict(1, 2, 3, 4, 1)
+    s = est.status()
+    assert s["p50_us"] >= 3000 and s["cpu_p50_us"] < 1000, s
 
 
 def test_collect_metrics_prometheus(make_model: ModelFactory, tmp_path: Path) -> None:
