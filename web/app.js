@@ -39,6 +39,8 @@ const signals = new SignalsPanel(chart);
 
 let frames = 0;
 let streamOpen = false;
+const stream = { state: "connecting", openedAt: 0, retryAt: 0 };
+let eventSocket = null;
 const shapeSocket = new LiveSocket("/ws/shape", {
   onMessage(frame) {
     if (frame.type !== "shape") return;
@@ -53,20 +55,55 @@ const shapeSocket = new LiveSocket("/ws/shape", {
   },
   onState(st, info) {
     streamOpen = st === "open";
+    stream.state = st;
+    if (st === "open") stream.openedAt = performance.now();
+    if (st === "closed") stream.retryAt = info.retryAt;
     shapeView.setLive(streamOpen);
-    if (st === "open") setBadge("#badge-stream", "ok", "stream live");
-    else if (st === "connecting") setBadge("#badge-stream", "warn", "stream connecting");
-    else setBadge("#badge-stream", "bad", `stream down · retry in ${info.retryInS.toFixed(1)} s`);
+    renderStreamBadge(performance.now());
   },
 }).start();
+
+// A socket can be open and dead: a laptop that slept, a NAT entry dropped, a daemon frozen;
+// no close ever arrives. It is stalled when no frame came for STALL_MS while the daemon's
+// status shows newer frames than the last one here (or the daemon does not answer at all):
+// then both sockets connect again, and the badge and the greyed shape say so meanwhile.
+const STALL_MS = 3000;
+function streamStalled(now) {
+  if (!streamOpen) return false;
+  const since = Math.max(shapeView.lastFrameAt, stream.openedAt);
+  if (now - since < STALL_MS) return false;
+  if (!state.reachable) return true;
+  const latest = state.status?.shape?.latest_seq;
+  return state.statusAt > since + 1000 && latest != null && latest !== shapeView.frame?.seq;
+}
+
+/** The stream badge: its rate; a quiet open stream says since when; a retry counts down. */
+function renderStreamBadge(now) {
+  if (stream.state === "open") {
+    const quietMs = now - Math.max(shapeView.lastFrameAt, stream.openedAt);
+    const rate = shapeView.rateHz;
+    if (quietMs > 2000) setBadge("#badge-stream", "warn", `stream open · no frame for ${(quietMs / 1000).toFixed(0)} s`);
+    else setBadge("#badge-stream", "ok", rate > 0 ? `stream ${rate.toFixed(0)} Hz` : "stream live");
+  } else if (stream.state === "connecting") {
+    setBadge("#badge-stream", "warn", "stream connecting");
+  } else {
+    setBadge("#badge-stream", "bad", `stream down · retry in ${Math.max(0, (stream.retryAt - now) / 1000).toFixed(1)} s`);
+  }
+}
 
 // Joint table and readouts: a few times a second is plenty for text. The estimate and the
 // camera are different things and have their own columns; a joint without a current estimate
 // says so (and how old its last one is), and gets no error figure.
 setInterval(() => {
+  const now = performance.now();
+  if (streamStalled(now)) {
+    const quietS = ((now - Math.max(shapeView.lastFrameAt, stream.openedAt)) / 1000).toFixed(0);
+    shapeSocket.reconnect(`no frame for ${quietS} s`);
+    eventSocket?.reconnect("the shape stream stalled");
+  }
+  renderStreamBadge(now);
   const f = shapeView.frame;
   if (!f) return;
-  if (streamOpen) setBadge("#badge-stream", "ok", `stream ${shapeView.rateHz.toFixed(0)} Hz`);
   const infer = f.model_state === "answering" ? `infer ${f.latency_us.infer.toFixed(0)} µs` : `model ${f.model_state ?? "–"}`;
   setText("#shape-readout", `tip ${f.tip_deg >= 0 ? "+" : ""}${f.tip_deg.toFixed(1)}° · section ${f.section ?? "–"}${f.at_section === false ? " (not at it)" : ""} · ${infer}`);
   const body = $("#joint-table tbody");
@@ -115,6 +152,7 @@ async function pollStatus() {
   try {
     const st = await get("/api/status");
     state.status = st;
+    state.statusAt = performance.now();
     renderStatus(st);
   } catch { /* reachability handler shows it */ }
   setTimeout(pollStatus, state.reachable ? 1000 : 2000);
@@ -128,6 +166,9 @@ function renderStatus(st) {
   const why = rig.handshake?.message || rig.last_error;
   setText("#rig-link", rig.connected ? `connected${rig.connected_since ? ` since ${new Date(rig.connected_since * 1000).toLocaleTimeString()}` : ""}` : `down${why ? ` — ${why}` : ""}`);
   $("#rig-link").className = rig.connected ? "ok-text" : "bad-text";
+  // Frames come from rig samples: with the rig down the stream is up and silent, say why.
+  shapeView.setWaiting(rig.connected ? "waiting for the shape stream …"
+    : "no frames: the rig is not connected (see the Rig panel)");
   const h = rig.hello;
   setText("#rig-fw", h ? `${h.name} ${h.fw_version} · protocol ${h.protocol}${h.caps?.length ? ` · ${h.caps.join("+")}` : ""}` : "—");
   setText("#rig-port", rig.port || "—");
@@ -171,9 +212,15 @@ function renderModelBadge(model, shape) {
     setBadge("#badge-model", "idle", `model ${name} idle`);
     el.title = `no estimate asked${ago != null ? ` for ${ago.toFixed(0)} s` : " yet"}: the model answers only with the sensors at a section`;
   } else if (p99 != null && budget && p99 > budget) {
-    const text = `model ${name} · p99 ${p99.toFixed(0)} µs > ${budget.toFixed(0)} µs budget`;
-    setBadge("#badge-model", p99 > 2 * budget ? "bad" : "warn", text);
-    el.title = "the recent 99th-percentile inference time is over the budget";
+    // The CPU time tells a slow model from calls that waited for a core (a busy machine).
+    const cpu = model.cpu_p99_us;
+    const waited = cpu != null && cpu <= budget;
+    const text = `model ${name} · p99 ${p99.toFixed(0)} µs > ${budget.toFixed(0)} µs budget` +
+      (cpu != null ? ` · CPU p99 ${cpu.toFixed(0)} µs` : "");
+    setBadge("#badge-model", p99 > 2 * budget && !waited ? "bad" : "warn", text);
+    el.title = waited
+      ? "the recent 99th-percentile time per estimate is over the budget, but the estimates' own CPU time is within it: the slow calls waited for a core (other work on this machine: the twin, the camera, a browser)"
+      : "the recent 99th-percentile inference time is over the budget";
   } else {
     setBadge("#badge-model", "ok", `model ${name}${p99 != null ? ` · p99 ${p99.toFixed(0)} µs` : ""}`);
     el.title = budget ? `within the ${budget.toFixed(0)} µs budget` : "";
@@ -314,13 +361,28 @@ async function estop(via) {
   }
 }
 $("#estop").addEventListener("click", () => estop("dashboard-button"));
-// Esc is the e-stop everywhere, except while a dialog is open: there Esc closes the dialog and
-// does nothing else. Dialogs open non-modal, so the STOP button stays clickable above them.
+// Something moves now, or will without another click (a trial, the queue, a scan), or the page
+// cannot tell: then the key that says STOP must stop at the first press, dialog or not.
+function rigBusy() {
+  const st = state.status;
+  if (!st || !state.reachable) return true;
+  if (rigMoving() || st.trial || trials.running) return true;
+  // The events say a trial started before the next status poll does (up to 1 s later).
+  const shown = trials.current?.state;
+  if (shown === "running" || shown === "paused" || shown === "queued") return true;
+  if ((st.queue?.waiting ?? 0) > (st.queue?.held ?? 0)) return true;
+  const scan = shapeView.frame?.scan?.state;
+  return scan === "scanning" || scan === "stopping";
+}
+// Esc is the e-stop everywhere. Only with the rig idle does Esc with a dialog open close the
+// dialog and do nothing else; while anything is under way it closes every dialog and stops.
+// Dialogs open non-modal, so the STOP button stays clickable above them.
 document.addEventListener("keydown", (e) => {
   if (e.key !== "Escape" || e.repeat) return;
   e.preventDefault();
   const open = [...document.querySelectorAll("dialog[open]")];
-  if (open.length) { open[open.length - 1].close("cancel"); return; }
+  if (open.length && !rigBusy()) { open[open.length - 1].close("cancel"); return; }
+  for (const dialog of open) dialog.close("cancel");
   estop("dashboard-key");
 }, { capture: true });
 
@@ -332,7 +394,7 @@ const camera = new CameraPanel();
 new CameraEnlarge();
 const history = new HistoryPanel();
 
-new LiveSocket("/ws/events", {
+eventSocket = new LiveSocket("/ws/events", {
   onMessage(ev) {
     const topic = ev.topic || "";
     if (topic.startsWith("trial")) trials.onEvent(topic, ev);
@@ -342,8 +404,24 @@ new LiveSocket("/ws/events", {
     if (topic === "estop") { renderEstop(ev); trials.refreshQueue(); }
     if (topic.startsWith("model")) models.refresh();
   },
-  onState() {},
+  onState(s) {
+    if (s !== "open") return;
+    // Events sent while the socket was down (a daemon restart, a dropped network) never come:
+    // on every reconnect the panels they would have refreshed reload what the daemon has now.
+    if (eventsOpenedBefore) reloadPanels();
+    eventsOpenedBefore = true;
+  },
 }).start();
+
+let eventsOpenedBefore = false;
+function reloadPanels() {
+  const loads = [() => models.refresh(), () => history.refresh(), () => trials.refreshQueue(),
+    () => trials.refresh(), () => campaign.refresh(),
+    () => (camera.hasCalibration ? camera.loadCalibration() : null)];
+  // A panel whose reload fails says so itself, or reloads with the next event or poll.
+  for (const load of loads) Promise.resolve().then(load).catch(() => {});
+  window.cdmsense.panelReloads = (window.cdmsense.panelReloads || 0) + 1;  // for tests
+}
 
 pollStatus();
 trials.init();

@@ -28,9 +28,12 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 
 @pytest.fixture(scope="module")
-def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
+def daemon(request: pytest.FixtureRequest,
+           tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     """One daemon on the twin for the module (each test leaves the actuators at 0).
 
+    A module's ``DAEMON_ENV`` (a dict) is added to the daemon's environment: a module whose
+    tests are not about how long the rig takes sets it to ``support.daemon.FAST_TWIN``.
     ``CDMSENSE_BROWSER_DAEMON="http://127.0.0.1:PORT TOKEN"`` points the tests at a running
     daemon instead (one wired differently, say).
     """
@@ -39,7 +42,8 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
         url, token = external.split()
         yield ExternalDaemon(url.rstrip("/"), token)  # type: ignore[misc]
         return
-    with running_daemon(tmp_path_factory.mktemp("daemon"), "--rig", "sim") as d:
+    env: dict[str, str] | None = getattr(request.module, "DAEMON_ENV", None)
+    with running_daemon(tmp_path_factory.mktemp("daemon"), "--rig", "sim", env=env) as d:
         assert wait_until(lambda: rig_ready(d), 15), d.log_text()
         yield d
 

@@ -9,7 +9,7 @@ import pytest
 from playwright.async_api import Browser, Page
 
 from cdmsense.config import Settings
-from support.browser import Console, open_dashboard, rest, status
+from support.browser import Console, open_dashboard, posted, rest, status
 from support.daemon import DaemonProcess, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -106,7 +106,7 @@ async def test_escape_and_the_button_are_the_estop(browser: Browser,
         moving = rest(daemon, "POST", "/api/rig/move", json={"actuator": "B", "target": 1440})
         assert moving.status_code in (200, 202), moving.text
         assert wait_until(lambda: status(daemon)["rig"]["latest_sample"]["moving"], 5)
-        async with page.expect_response("**/api/rig/stop") as stopped:
+        async with posted(page, "/api/rig/stop") as stopped:
             if trigger == "key":
                 await page.locator("#trial-form input[name=label]").focus()  # even while typing
                 await page.keyboard.press("Escape")
@@ -149,7 +149,7 @@ async def test_server_422_detail_shows_under_the_field(browser: Browser,
     assert not await page.locator("#panel-trials.unavailable").count(), "trials panel missing"
     await page.fill("#trial-form input[name=max_steps]", "25")
     await page.fill("#trial-form input[name=increment]", "10")
-    async with page.expect_response("**/api/trials") as answer:
+    async with posted(page, "/api/trials") as answer:
         await page.click("#trial-start")
     assert (await answer.value).status == 422
     message = page.locator('#trial-form [data-err="max_steps"]')

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from playwright.async_api import Browser
 
-from support.browser import DOCS_IMG, Console, open_dashboard, rest, rig_ready
+from support.browser import DOCS_IMG, Console, open_dashboard, posted, rest, rig_ready
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -91,10 +91,16 @@ async def test_calibrate_with_the_forms_defaults_on_the_default_camera(
     page = await open_dashboard(browser, daemon)
     await page.wait_for_function("document.querySelector('#camera-img').naturalWidth > 0",
                                  timeout=20000)
-    async with page.expect_response("**/api/calibration/camera/capture",
+    sent: list[str] = []
+    page.on("request", lambda r: sent.append(r.method) if r.url.endswith(
+        "/api/calibration/camera/capture") else None)
+    async with posted(page, "/api/calibration/camera/capture",
                                     timeout=90000) as answer:
-        await page.click("#calib-form button[type=submit]")
+        # A double click starts one capture (the second used to start another, refused 409
+        # over the first one's progress message).
+        await page.dblclick("#calib-form button[type=submit]")
     response = await answer.value
+    assert sent == ["POST"], sent
     assert response.status == 200, await response.text()
     result = await response.json()
     assert result["source"] == "calibrated" and result["pattern"] == [9, 6]

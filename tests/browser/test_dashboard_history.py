@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,7 @@ from typing import Any
 import pytest
 from playwright.async_api import Browser, expect
 
-from support.browser import DOCS_IMG, Console, open_dashboard, rest, status
+from support.browser import DOCS_IMG, Console, answers_held_back, open_dashboard, rest, status
 from support.daemon import DaemonProcess
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -124,6 +125,33 @@ async def test_open_an_old_trial_edit_its_notes_and_tags_and_they_persist(
     assert status(daemon)["estop"]["state"] != "estopped"
     await again.context.close()
     assert console.errors == []
+
+
+async def test_an_older_list_answer_landing_late_does_not_replace_the_filtered_list(
+        browser: Browser, daemon: DaemonProcess) -> None:
+    """The list's refreshes overlap (the page's start, a reconnect, the filter typed into), and
+    their answers can come in any order. The answer to the page's first, unfiltered request
+    used to land after the filtered one and stay (seen in CI: two rows where the tag matched
+    one). It is held back here to land last."""
+    tagged = await finished_trial(daemon, 1, "late answer: tagged")
+    await finished_trial(daemon, 1, "late answer: untagged")
+    assert rest(daemon, "PATCH", f"/api/trials/{tagged}", json={"tags": ["late-answer"]}
+                ).status_code == 200
+
+    def unfiltered(url: str) -> bool:
+        return "/api/trials?" in url and "tag=" not in url
+
+    context = await answers_held_back(browser, re.compile(r"/api/trials\?"), 2.0, unfiltered)
+    page = await context.new_page()
+    async with page.expect_request(lambda r: unfiltered(r.url)):
+        await page.goto(f"{daemon.base_url}/?token={daemon.token}")
+    await page.fill("#history-filter input[name=tag]", "late-answer")
+    await page.locator(f'#history-list tr[data-id="{tagged}"]').wait_for(timeout=10000)
+    await page.wait_for_timeout(3000)  # past the held-back answers
+    assert await page.locator("#history-list tbody tr").count() == 1
+    assert await page.locator("#history-count").inner_text() == "1 trial"
+    await context.unroute_all(behavior="wait")
+    await context.close()
 
 
 async def test_a_reload_shows_the_signals_from_before_it(browser: Browser,

@@ -20,8 +20,8 @@ from playwright.async_api import Browser, Page
 
 from cdmsense.config import Settings
 from cdmsense.estimator.intervals import partner_of
-from support.browser import DOCS_IMG, REPO, Console, open_dashboard, rest, rig_ready
-from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.browser import DOCS_IMG, REPO, Console, open_dashboard, r90_cells, rest, rig_ready
+from support.daemon import FAST_TWIN, DaemonProcess, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -30,8 +30,10 @@ SECTION_COUNTS = [round(d / Settings().mm_per_count) for d in Settings().section
 
 @pytest.fixture(scope="module")
 def no_camera(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
+    # A 10x twin (FAST_TWIN): the bends' moves and rack slides were most of these tests' time,
+    # and what they check is what the page draws, not how long the rig takes.
     with running_daemon(tmp_path_factory.mktemp("nocam"), "--rig", "sim",
-                        "--camera", "none") as d:
+                        "--camera", "none", env=FAST_TWIN) as d:
         assert wait_until(lambda: rig_ready(d), 15), d.log_text()
         yield d
 
@@ -81,8 +83,7 @@ async def test_without_a_camera_the_whole_shape_is_drawn_with_its_band(
         assert box["top"] - 1 <= j["y"] <= box["bottom"] + 1
     assert not d["truthDrawn"]
     # The table gives each joint's interval with its unit; no camera columns, switch or panel.
-    await page.wait_for_timeout(400)
-    cells = await page.locator("#joint-table td.r90").all_inner_texts()
+    cells = await r90_cells(page)
     # As a frame sent them, two decimals: the table is refreshed a few times a second from the
     # latest frame, whose radii the readings' noise moves (they follow the reading), so each
     # is checked against its rule's least radius, not against the frame drawn above.
@@ -101,6 +102,34 @@ async def test_without_a_camera_the_whole_shape_is_drawn_with_its_band(
     await page.locator("#panel-shape").screenshot(path=str(shot))
     assert shot.stat().st_size > 20_000
     assert console.errors == []
+    bend(no_camera, 0, 1)
+
+
+async def test_a_canvas_too_small_for_the_plot_draws_nothing_and_recovers(
+        browser: Browser, no_camera: DaemonProcess) -> None:
+    # A canvas shorter than its margins (a squeezed window, or one not laid out yet) gave a
+    # negative scale: the band circles' radii went negative, arc() threw, and the throw ended
+    # the view's drawing loop for good (once in CI, as the S-shape scan's page loaded).
+    console = Console()
+    bend(no_camera, 700, 3)
+    page = await open_dashboard(browser, no_camera, console)
+    band_drawn = ("window.cdmsense.shapeView.drawn.room !== false"
+                  " && window.cdmsense.shapeView.drawn.band !== null"
+                  " && window.cdmsense.shapeView.drawn.band.circles.length === 5")
+    await page.wait_for_function(band_drawn, timeout=15000)
+    await page.evaluate("document.getElementById('shape-canvas').style.maxHeight = '40px'")
+    frames = await page.evaluate("window.cdmsense.frames")
+    await page.wait_for_function(f"window.cdmsense.frames > {frames + 5}", timeout=5000)
+    await page.wait_for_timeout(300)
+    assert console.errors == []
+    d = await drawn(page)
+    assert d["room"] is False and d["band"] is None and d["joints"] == [], d
+    assert d["boxes"]["plot"] is None, d
+    # Given its room back, it draws the band again.
+    await page.evaluate("document.getElementById('shape-canvas').style.maxHeight = ''")
+    await page.wait_for_function(band_drawn, timeout=5000)
+    assert console.errors == []
+    await page.context.close()
     bend(no_camera, 0, 1)
 
 

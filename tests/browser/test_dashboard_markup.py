@@ -12,9 +12,12 @@ import pytest
 from playwright.async_api import Browser, expect
 
 from support.browser import Console, open_dashboard, rest
-from support.daemon import DaemonProcess
+from support.daemon import FAST_TWIN, DaemonProcess
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
+# The module's daemon (tests/browser/conftest.py) on a 10x twin: what is checked is how text
+# is shown, and the racks' slides to section 3 and back to 1 were most of the test's time.
+DAEMON_ENV = FAST_TWIN
 
 # Each would add an element with id "pwn…" (or a broken image) were it parsed as HTML.
 LABEL = '<b id="pwn-label">bold</b><img src="x" id="pwn-img">'

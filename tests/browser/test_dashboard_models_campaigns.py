@@ -15,10 +15,13 @@ from urllib.parse import urlsplit
 import pytest
 from playwright.async_api import Browser, Page, Route
 
-from support.browser import DOCS_IMG, REPO, Console, open_dashboard, rest
-from support.daemon import DaemonProcess
+from support.browser import DOCS_IMG, REPO, Console, open_dashboard, posted, rest
+from support.daemon import FAST_TWIN, DaemonProcess, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
+# The module's daemon (tests/browser/conftest.py) on a 10x twin: nothing here is about how
+# long the rig takes, and the campaign's rack slides to sections 2 and 4 were most of its time.
+DAEMON_ENV = FAST_TWIN
 
 
 def shots_dir(tmp_path: Path) -> Path:
@@ -75,9 +78,15 @@ async def test_upload_a_model_and_activate_it(browser: Browser, daemon: DaemonPr
     await page.wait_for_selector("#figure-dialog[open]", timeout=5000)
     await page.wait_for_function(
         "(i => i.complete && i.naturalWidth > 500)(document.querySelector('#figure-img'))")
+    # The STOP button stays clickable above it (a modal dialog made the page, STOP with it,
+    # inert for as long as a figure was enlarged).
+    await page.click("#estop", timeout=3000)
+    assert wait_until(lambda: rest(daemon, "GET", "/api/status").json()["estop"]["state"]
+                      == "estopped", 5)
+    assert rest(daemon, "POST", "/api/rig/reset").status_code == 200
     await page.click("#figure-dialog button")
     # Switch back to the shipped model from its row; the upload stays listed.
-    async with page.expect_response("**/api/models/fast/activate"):
+    async with posted(page, "/api/models/fast/activate"):
         await page.click('#models-table [data-activate="fast"]')
     await page.wait_for_function(
         "document.querySelector('#models-table tr[data-model=\"fast\"]')"

@@ -20,7 +20,7 @@ import pytest
 from playwright.async_api import Browser, Page, Request
 
 from cdmsense.config import Settings
-from support.browser import REPO, open_dashboard, rest, rig_ready, status
+from support.browser import REPO, open_dashboard, posted, rest, rig_ready, status
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -74,7 +74,7 @@ async def test_stop_works_with_no_token(browser: Browser, daemon: DaemonProcess)
     moving = rest(daemon, "POST", "/api/rig/move", json={"actuator": "A", "target": 1440})
     assert moving.status_code == 200, moving.text
     assert wait_until(lambda: status(daemon)["rig"]["latest_sample"]["moving"], 5)
-    async with page.expect_response("**/api/rig/stop") as stopped:
+    async with posted(page, "/api/rig/stop") as stopped:
         await page.click("#estop")
     assert (await stopped.value).status == 200
     assert wait_until(lambda: not status(daemon)["rig"]["latest_sample"]["moving"], 3)
@@ -132,11 +132,12 @@ async def test_stale_estimates_are_greyed_with_their_age_and_off_the_curve(
     await page.wait_for_function(
         "window.cdmsense.shapeView.frame.joints.some((j) => j.n === 3 && !j.stale)",
         timeout=15000)
-    # Answering at 20 Hz against a 1 µs budget: the badge is red and gives the figure.
+    # Answering at 20 Hz against a 1 µs budget: the badge is red and gives the figures, the
+    # CPU time too (over 1 µs as well: a slow model, not a wait for a core).
     await page.wait_for_function(
         "document.querySelector('#badge-model').classList.contains('bad')", timeout=10000)
     text = await page.locator("#badge-model").inner_text()
-    assert "p99" in text and "µs" in text and "budget" in text, text
+    assert "p99" in text and "µs" in text and "budget" in text and "CPU p99" in text, text
     await page.wait_for_function(
         "document.querySelector('#joint-table tr[data-joint=\"3\"]').className === 'fresh'")
     slide_to(daemon, SECTION_COUNTS[4])  # section 5: joint 3's estimate ages
@@ -174,13 +175,13 @@ async def test_start_trial_says_it_queues_and_the_queue_can_be_emptied(
         await page.fill(f"{form} input[name=label]", label)
 
     await fill(1440, "long one")
-    async with page.expect_response("**/api/trials") as first:
+    async with posted(page, "/api/trials") as first:
         await page.click("#trial-start")
     running = (await (await first.value).json())["id"]
     await page.wait_for_function(
         "document.querySelector('#trial-start').textContent === 'Queue trial'", timeout=20000)
     await fill(20, "waits")
-    async with page.expect_response("**/api/trials") as second:
+    async with posted(page, "/api/trials") as second:
         await page.click("#trial-start")
     queued = (await (await second.value).json())["id"]
     message = await page.locator("#trial-msg").inner_text()
@@ -201,6 +202,12 @@ async def test_start_trial_says_it_queues_and_the_queue_can_be_emptied(
 
 async def test_zero_asks_first_and_esc_closes_the_question_without_a_stop(
         browser: Browser, daemon: DaemonProcess) -> None:
+    # The encoders read the bend too (E = depth ± 7.5 mm·Θ): zero them with the CDM straight and
+    # still, or they move off 0 as an aborted trial before this one finishes going home. Idle
+    # is also when Esc only closes a dialog: while anything moves it stops.
+    assert wait_until(lambda: (lambda st: st["trial"] is None and st["rig"]["latest_sample"][
+        "ma_steps"] == st["rig"]["latest_sample"]["mb_steps"] == 0
+        and not st["rig"]["latest_sample"]["flags"] & 1)(status(daemon)), 30)
     page = await open_dashboard(browser, daemon)
     sent = requests_to(page, "/api/rig/zero", "/api/rig/stop")
     await page.click("#btn-zero")
@@ -211,14 +218,10 @@ async def test_zero_asks_first_and_esc_closes_the_question_without_a_stop(
     await page.wait_for_selector("#zero-dialog", state="hidden")
     await page.wait_for_timeout(300)
     assert sent == [] and estop_state(daemon)["state"] == "ready"
-    # The encoders read the bend too (E = depth ± 7.5 mm·Θ): zero them with the CDM straight and
-    # still, or they move off 0 as an aborted trial before this one finishes going home.
-    assert wait_until(lambda: (lambda s: s["ma_steps"] == s["mb_steps"] == 0
-                               and not s["flags"] & 1)(status(daemon)["rig"]["latest_sample"]), 30)
     encoders = status(daemon)["rig"]["latest_sample"]["el_counts"]
     assert encoders != 0  # the racks sit at a section from the tests before
     await page.click("#btn-zero")
-    async with page.expect_response("**/api/rig/zero") as zeroed:
+    async with posted(page, "/api/rig/zero") as zeroed:
         await page.click("#zero-confirm")
     assert (await zeroed.value).status == 200
     assert wait_until(lambda: abs(status(daemon)["rig"]["latest_sample"]["el_counts"]) < 20, 5)
@@ -245,7 +248,7 @@ def handslid(tmp_path: Path) -> Iterator[DaemonProcess]:
         twin.wait(10)
 
 
-async def test_esc_closes_the_operator_prompt_and_does_not_stop(
+async def test_hide_closes_the_operator_prompt_but_esc_with_a_dialog_open_stops_the_trial(
         browser: Browser, handslid: DaemonProcess) -> None:
     page = await open_dashboard(browser, handslid)
     stops = requests_to(page, "/api/rig/stop")
@@ -253,19 +256,25 @@ async def test_esc_closes_the_operator_prompt_and_does_not_stop(
         "section": 2, "direction": "positive", "max_steps": 20, "frames_per_step": 0})
     assert created.status_code == 201, created.text
     trial_id = created.json()["id"]
+    prompt = page.locator("#prompt-dialog")
     await page.wait_for_selector("#prompt-dialog[open]", timeout=15000)
     assert "section 2" in (await page.locator("#prompt-title").inner_text()).lower()
-    await page.keyboard.press("Escape")
+    await prompt.locator("button", has_text="Hide").click()
     await page.wait_for_selector("#prompt-dialog", state="hidden")
     await page.wait_for_timeout(500)
     assert stops == []
     assert estop_state(handslid)["state"] == "ready"
     trial = rest(handslid, "GET", f"/api/trials/{trial_id}").json()
     assert trial["state"] == "running" and "operator" in (trial["activity"] or ""), trial
-    # With no dialog open, Esc is the e-stop again.
-    async with page.expect_response("**/api/rig/stop") as stopped:
+    # With a trial under way, Esc is the e-stop at the first press, even with a dialog open
+    # (here a model's figure, enlarged): it closes the dialog too. It used to close the dialog
+    # and nothing else, so the operator's first Esc did not stop the trial.
+    await page.click('#model-figures [data-figure="fig6"]')
+    await page.wait_for_selector("#figure-dialog[open]", timeout=5000)
+    async with posted(page, "/api/rig/stop") as stopped:
         await page.keyboard.press("Escape")
     assert (await stopped.value).status == 200
+    await page.wait_for_selector("#figure-dialog", state="hidden", timeout=5000)
     assert estop_state(handslid)["via"] == "dashboard-key"
     deadline = time.monotonic() + 10
     while rest(handslid, "GET", f"/api/trials/{trial_id}").json()["state"] != "aborted":

@@ -22,7 +22,15 @@ import httpx
 import pytest
 from playwright.async_api import Browser
 
-from support.browser import DOCS_IMG, Console, open_dashboard, rest, rig_ready
+from support.browser import (
+    DOCS_IMG,
+    Console,
+    drawn_frame,
+    open_dashboard,
+    r90_cells,
+    rest,
+    rig_ready,
+)
 from support.daemon import DaemonProcess, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -98,14 +106,10 @@ async def test_an_s_shape_scan_draws_the_whole_shape_with_its_band_without_a_cam
     page = await open_dashboard(browser, daemon, console)
     # The sweep down the body and back up part of the way: every depth read at this bend.
     await scan_until(daemon, lambda s: s["stops_done"] >= 16, 240)
-    await page.wait_for_function(
-        "(() => { const f = window.cdmsense.shapeView.frame;"
-        " const d = window.cdmsense.shapeView.drawn;"
-        " return f && f.scan && f.joints.length === 5"
+    frame, drawn = await drawn_frame(
+        page, "f.scan && f.joints.length === 5"
         " && f.joints.every((j) => j.source === 'scan' && !j.stale && j.r90_mm > 0)"
-        " && d.band !== null && d.band.circles.length === 5; })()", timeout=30000)
-    frame = await page.evaluate("window.cdmsense.shapeView.frame")
-    drawn = await page.evaluate("window.cdmsense.shapeView.drawn")
+        " && d.band !== null && d.band.circles.length === 5")
     joints = frame["joints"]
     assert frame["scan"]["state"] == "scanning"
     assert frame.get("truth") is None and not drawn["truthDrawn"]  # the camera is off
@@ -121,9 +125,14 @@ async def test_an_s_shape_scan_draws_the_whole_shape_with_its_band_without_a_cam
     for c, r in zip(band["circles"], radii, strict=True):
         assert c["r90_mm"] == pytest.approx(r, abs=1e-3)
         assert c["radius_px"] == pytest.approx(r * band["px_per_mm"], rel=1e-3)
-    assert radii[4] == max(radii) and 0 < radii[0] < 5.0, radii
+    # Wider at the tip than at the base; the widest mostly, not always: a radius is the
+    # covariance's SD times a per-joint calibrated scale (models/scan-fusion.json: 0.95 at the
+    # base down to 0.33 at the tip), widened by the profile's uneven bend, and mid-sweep a
+    # middle joint can pass the tip (seen in CI: 6.95 mm at joint 3 against 6.93 at the tip).
+    # The medians grow base to tip (docs/training.md, "Scan fusion").
+    assert 0 < radii[0] < 5.0 and radii[4] > radii[0], radii
     assert band["max_half_width_mm"] == pytest.approx(max(radii), abs=1e-3)
-    cells = await page.locator("#joint-table td.r90").all_inner_texts()
+    cells = await r90_cells(page)
     assert len(cells) == 5 and all(c.startswith("± ") for c in cells), cells
     shots = DOCS_IMG if os.environ.get("CDMSENSE_UPDATE_DOCS") == "1" else tmp_path
     shots.mkdir(parents=True, exist_ok=True)

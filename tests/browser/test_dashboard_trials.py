@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pytest
-from playwright.async_api import Browser, Page
+from playwright.async_api import Browser, Page, expect
 
-from support.browser import DOCS_IMG, open_dashboard, rest
-from support.daemon import DaemonProcess
+from support.browser import DOCS_IMG, answers_held_back, open_dashboard, posted, rest
+from support.daemon import DaemonProcess, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -27,7 +28,7 @@ async def fill_trial(page: Page, *, max_steps: int, settle_s: float = 0.0, label
 
 
 async def start_trial(page: Page) -> int:
-    async with page.expect_response("**/api/trials") as answer:
+    async with posted(page, "/api/trials") as answer:
         await page.click("#trial-start")
     response = await answer.value
     assert response.status == 201, await response.text()
@@ -79,3 +80,32 @@ async def test_pause_resume_abort_and_the_screenshot(browser: Browser, daemon: D
     await page.wait_for_selector("#trial-state.aborted", timeout=60000)
     state = rest(daemon, "GET", f"/api/trials/{trial_id}").json()
     assert state["state"] == "aborted" and state["reason"]
+
+
+async def test_rows_committed_while_the_table_loads_are_not_lost(
+        browser: Browser, daemon: DaemonProcess) -> None:
+    """A page opened on a running trial loads its rows (GET …/rows); rows committed after the
+    daemon read that list come as events before its answer does. They were dropped, so the
+    table missed rows for good. The answers (the rows, the trial) are held back here to open
+    that window."""
+    created = rest(daemon, "POST", "/api/trials", json={
+        "section": 3, "direction": "positive", "max_steps": 100, "increment": 10,
+        "settle_s": 0, "samples_per_step": 2, "frames_per_step": 0, "label": "rows race"})
+    assert created.status_code == 201, created.text
+    trial_id = created.json()["id"]
+    assert wait_until(lambda: len(rest(daemon, "GET", f"/api/trials/{trial_id}/rows")
+                                  .json()["rows"]) >= 2, 60)
+
+    context = await answers_held_back(browser, re.compile(r"/api/trials/\d+(/rows)?(\?.*)?$"), 1.5)
+    page = await context.new_page()
+    await page.goto(f"{daemon.base_url}/?token={daemon.token}")
+    await page.wait_for_selector("#trial-state.completed", timeout=60000)
+    rows = rest(daemon, "GET", f"/api/trials/{trial_id}/rows").json()["rows"]
+    assert len(rows) == 21  # 0..100 by 10, then back to 0
+    await expect(page.locator("#rows-table tbody tr")).to_have_count(21, timeout=5000)
+    shown = [int(t) for t in await page.locator("#rows-table tbody tr td:first-child")
+             .all_inner_texts()]
+    assert shown == [r["index"] for r in rows]
+    await expect(page.locator("#rows-count")).to_have_text(f"trial {trial_id} · 21 rows")
+    await context.unroute_all(behavior="wait")
+    await context.close()

@@ -88,3 +88,44 @@ async def test_the_hub_page_runs_the_lab(
     assert saved.read_bytes() == own.content
     assert not console.errors, console.errors
     await context.close()
+
+
+async def test_a_double_click_on_start_queues_one_campaign(
+        browser: Browser, lab: tuple[NatsServer, dict[str, DaemonProcess], DaemonProcess]
+        ) -> None:
+    # The form had no guard: a double click sent the campaign twice, and two were queued.
+    _, rigs, hub = lab
+    rig = rigs["rig-a"]
+    async with httpx.AsyncClient(timeout=10) as client:
+        before = len((await client.get(rig.base_url + "/api/campaigns")).json())
+    console = Console()
+    context = await browser.new_context()
+    page = await context.new_page()
+    console.attach(page)
+    await page.goto(f"{hub.base_url}/?token={hub.token}")
+    await expect(page.locator('tr[data-rig="rig-a"] .presence')).to_have_text(
+        "live", timeout=15000)
+    await page.select_option("#f-rig", "rig-a")
+    for selector, value in (("#f-sections", "1"), ("#f-repeats", "1"), ("#f-max", "20"),
+                            ("#f-settle", "0.05"), ("#f-label", "double click")):
+        await page.fill(selector, value)
+    await page.select_option("#f-direction", "positive")
+    await page.dblclick("#f-start")
+    await expect(page.locator("#f-msg")).to_contain_text("queued on rig-a", timeout=10000)
+    await page.wait_for_timeout(1500)  # a second campaign, had one been sent, is in by now
+    async with httpx.AsyncClient(timeout=10) as client:
+        after = (await client.get(rig.base_url + "/api/campaigns")).json()
+    assert len(after) == before + 1, [(c["id"], c["label"]) for c in after]
+    await expect(page.locator("#f-start")).to_be_enabled()
+    # The network gone and back: the banner says the hub does not answer, and goes again (it
+    # stayed up for good, over a page that was working again).
+    await context.set_offline(True)
+    await expect(page.locator("#banner")).to_contain_text("does not answer", timeout=10000)
+    await context.set_offline(False)
+    await expect(page.locator("#banner")).to_be_hidden(timeout=10000)
+    # A phone-sized window: the tables scroll inside their panels, the page not sideways.
+    await page.set_viewport_size({"width": 320, "height": 480})
+    await page.wait_for_timeout(300)
+    assert await page.evaluate("document.documentElement.scrollWidth") <= 320
+    assert not [e for e in console.errors if "ERR_INTERNET_DISCONNECTED" not in e], console.errors
+    await context.close()

@@ -30,15 +30,23 @@ async function api(method, path, body) {
   const answer = await fetch(path, init);
   let data = null;
   try { data = await answer.json(); } catch { data = null; }
-  return { ok: answer.ok, status: answer.status, data };
+  return { ok: answer.ok, status: answer.status, statusText: answer.statusText, data };
 }
 
-function detailText(data) {
-  const detail = data && data.detail;
+/** The hub's (or the rig's) reason for a refusal, as a sentence; never "undefined". */
+function detailText(r) {
+  const detail = r.data && r.data.detail;
   if (Array.isArray(detail)) {
     return detail.map((e) => `${(e.loc || []).slice(1).join(".") || "body"}: ${e.msg}`).join("; ");
   }
-  return typeof detail === "string" ? detail : JSON.stringify(detail);
+  if (typeof detail === "string") return detail;
+  if (detail !== undefined && detail !== null) return JSON.stringify(detail);
+  return r.statusText || "no reason given";
+}
+
+/** A request's failure (timed out, the hub gone) as a sentence. */
+function failureText(err) {
+  return err && err.name === "TimeoutError" ? "the hub did not answer in time" : "the hub does not answer";
 }
 
 function banner(text) {
@@ -71,14 +79,22 @@ function eventsCell(events) {
 }
 
 async function stopRig(rig) {
-  const r = await api("POST", `/api/rigs/${encodeURIComponent(rig)}/stop`, { via: "hub-button" });
-  banner(r.ok ? "" : `STOP ${rig}: ${r.status} ${detailText(r.data)}`);
+  try {
+    const r = await api("POST", `/api/rigs/${encodeURIComponent(rig)}/stop`, { via: "hub-button" });
+    banner(r.ok ? "" : `STOP ${rig}: ${r.status} ${detailText(r)}`);
+  } catch (err) {
+    banner(`STOP ${rig}: ${failureText(err)}; not known to have reached the rig`);
+  }
   refreshRigs();
 }
 
 async function resetRig(rig) {
-  const r = await api("POST", `/api/rigs/${encodeURIComponent(rig)}/cmd/reset`, {});
-  banner(r.ok ? "" : `reset ${rig}: ${r.status} ${detailText(r.data)}`);
+  try {
+    const r = await api("POST", `/api/rigs/${encodeURIComponent(rig)}/cmd/reset`, {});
+    banner(r.ok ? "" : `reset ${rig}: ${r.status} ${detailText(r)}`);
+  } catch (err) {
+    banner(`reset ${rig}: ${failureText(err)}`);
+  }
   refreshRigs();
 }
 
@@ -121,9 +137,12 @@ function renderRigs(rigs) {
   }
 }
 
+let hubUnreachable = false;  // the banner says so; it goes once the hub answers again
+
 async function refreshRigs() {
   try {
     const r = await api("GET", "/api/rigs");
+    if (hubUnreachable) { hubUnreachable = false; banner(""); }
     if (r.ok) renderRigs(r.data);
     const s = await api("GET", "/api/stats");
     if (s.ok) {
@@ -136,7 +155,8 @@ async function refreshRigs() {
         (lat.p99 !== null ? `, rig → hub p50 ${lat.p50} ms, p99 ${lat.p99} ms` : "");
     }
   } catch (err) {
-    banner(`the hub does not answer: ${err}`);
+    hubUnreachable = true;
+    banner(`${failureText(err)}: retrying by itself`);
   }
 }
 
@@ -161,7 +181,21 @@ async function refreshArchives() {
 
 $("campaign-form").addEventListener("submit", async (event) => {
   event.preventDefault();
+  const start = $("f-start");
+  if (start.disabled) return;  // one campaign per click: a double click must not queue two
+  start.disabled = true;
+  try {
+    await startCampaign();
+  } finally {
+    start.disabled = false;
+  }
+});
+
+async function startCampaign() {
+  const msg = $("f-msg");
+  const say = (text, ok) => { msg.textContent = text; msg.className = `small ${ok ? "ok-text" : "bad-text"}`; };
   const rig = $("f-rig").value;
+  if (!rig) { say("no rig to start it on: none has reported to the hub yet", false); return; }
   const spec = {
     sections: $("f-sections").value.split(",").map((s) => Number(s.trim())).filter((n) => n),
     repeats: Number($("f-repeats").value), direction: $("f-direction").value,
@@ -169,12 +203,16 @@ $("campaign-form").addEventListener("submit", async (event) => {
     settle_s: Number($("f-settle").value),
   };
   if ($("f-label").value) spec.label = $("f-label").value;
-  const r = await api("POST", `/api/rigs/${encodeURIComponent(rig)}/campaigns`, spec);
-  const msg = $("f-msg");
-  msg.textContent = r.ok ? `campaign ${r.data.id} queued on ${rig}` : `${r.status}: ${detailText(r.data)}`;
-  msg.className = `small ${r.ok ? "ok-text" : "bad-text"}`;
+  let r;
+  try {
+    r = await api("POST", `/api/rigs/${encodeURIComponent(rig)}/campaigns`, spec);
+  } catch (err) {
+    say(`${failureText(err)}: the campaign may or may not be queued on ${rig} (see its row)`, false);
+    return;
+  }
+  say(r.ok ? `campaign ${r.data.id} queued on ${rig}` : `${r.status}: ${detailText(r)}`, r.ok);
   refreshRigs();
-});
+}
 $("archives-refresh").addEventListener("click", refreshArchives);
 
 refreshRigs();

@@ -147,9 +147,22 @@ export class LiveSocket {
     };
     ws.onerror = () => {};  // onclose follows and says what happened
   }
+  /** Give up on a connection that is open but silently dead (a laptop that slept, a NAT that
+   *  dropped it: no close ever arrives) and connect again, with the usual back-off. */
+  reconnect(reason) {
+    const ws = this.ws;
+    if (!ws || ws.readyState !== WebSocket.OPEN || this.stopped) return;  // connecting: its own timeout
+    ws.onopen = ws.onmessage = ws.onclose = null;
+    this.ws = null;
+    try { ws.close(4000, "stalled"); } catch { /* already closing */ }
+    if (this.openedAt && performance.now() - this.openedAt > 5000) this.delay = 500;
+    this.openedAt = 0;
+    this.retry(reason);
+  }
   retry(reason) {
     const wait = this.delay * (0.8 + 0.4 * Math.random());
-    this.onState("closed", { reason, retryInS: wait / 1000 });
+    this.retryAt = performance.now() + wait;
+    this.onState("closed", { reason, retryInS: wait / 1000, retryAt: this.retryAt });
     this.timer = setTimeout(() => this.connect(), wait);
     this.delay = Math.min(this.delay * 2, 10000);
   }

@@ -41,7 +41,15 @@ export class HistoryPanel {
       const a = e.target.closest("[data-trial]");
       if (a) { e.preventDefault(); this.show("trials", Number(a.dataset.trial)); }
     });
-    $("#hd-annotate").addEventListener("submit", (e) => { e.preventDefault(); this.save(); });
+    const annotate = $("#hd-annotate");
+    annotate.addEventListener("submit", (e) => { e.preventDefault(); this.save(); });
+    // Typed into since the dialog showed it: a refresh must not overwrite it. One listener for
+    // the page's life (one added per show piled up on a dialog that stays open and refreshes).
+    annotate.addEventListener("input", () => { annotate.dataset.dirty = "1"; });
+    // The plot is drawn for the canvas's size: drawn again when the dialog's width changes.
+    this.rows = null;
+    this.asked = 0;  // list requests made: the newest one's answer is the one shown
+    new ResizeObserver(() => { if (this.rows) drawRows($("#hd-plot"), this.rows); }).observe($("#hd-plot"));
   }
 
   async init() {
@@ -76,12 +84,17 @@ export class HistoryPanel {
 
   async refresh() {
     clearTimeout(this.timer);
+    // Refreshes overlap (the page's start, a reconnect, an event, the filter typed into) and
+    // their answers can come in any order: only the newest request's answer is shown. An older
+    // one (say the unfiltered list asked for at the start) used to land last and stay.
+    const asked = ++this.asked;
     let list;
     try {
       list = await get(`/api/${this.kind}?${this.query()}`);
+      if (asked !== this.asked) return;
       setText("#history-msg", "");
     } catch (err) {
-      setText("#history-msg", `history: ${describe(err)}`);
+      if (asked === this.asked) setText("#history-msg", `history: ${describe(err)}`);
       return;
     }
     const body = $("#history-list tbody");
@@ -107,7 +120,7 @@ export class HistoryPanel {
         `<td>${c.progress.done} / ${c.progress.total}</td><td class="text">${tagsHtml(c.tags)}</td></tr>`).join("");
     }
     const more = this.kind === "trials" && list.length === PAGE ? ` (the newest ${PAGE}: filter to find older ones)` : "";
-    setText("#history-count", `${list.length} ${this.kind}${more}`);
+    setText("#history-count", `${list.length} ${list.length === 1 ? this.kind.slice(0, -1) : this.kind}${more}`);
   }
 
   onEvent(topic, ev) {
@@ -172,8 +185,6 @@ export class HistoryPanel {
         `<span class="state ${escapeHtml(t.state)}">${escapeHtml(t.state)}</span> · ${t.progress.done} / ${t.progress.total} rows` +
         `${t.reason ? ` <span class="muted small">(${escapeHtml(t.reason)})</span>` : ""}</li>`).join("");
     }
-    form.elements.notes.addEventListener("input", () => { form.dataset.dirty = "1"; }, { once: true });
-    form.elements.tags.addEventListener("input", () => { form.dataset.dirty = "1"; }, { once: true });
   }
 
   async showRows(id, keepScroll) {
@@ -190,6 +201,7 @@ export class HistoryPanel {
     }).join("");
     scroller.scrollTop = keepScroll ? top : 0;
     setText("#hd-rows-count", `${rows.length} rows`);
+    this.rows = rows;
     drawRows($("#hd-plot"), rows);
   }
 

@@ -54,9 +54,14 @@ export class CameraPanel {
   }
 
   async calibrate() {
-    const f = $("#calib-form").elements;
-    const body = { pattern: f.pattern.value, square_mm: Number(f.square_mm.value), views: Number(f.views.value) };
-    setText('[data-err="calib"]', `capturing ${body.views} views of the checkerboard … hold it in view and move it between views`);
+    const form = $("#calib-form");
+    const button = form.querySelector("button[type=submit]");
+    if (button.disabled) return;  // one capture at a time: a second click would start another
+    const f = form.elements;
+    const number = (v) => (v.trim() === "" ? null : Number(v));
+    const body = { pattern: f.pattern.value, square_mm: number(f.square_mm.value), views: number(f.views.value) };
+    setText('[data-err="calib"]', `capturing ${body.views ?? "the"} views of the checkerboard … hold it in view and move it between views`);
+    button.disabled = true;
     try {
       // The capture takes up to its timeout_s (60 s by default) on the daemon's side.
       const result = await post("/api/calibration/camera/capture", body, { timeoutMs: 75000 });
@@ -66,6 +71,8 @@ export class CameraPanel {
     } catch (err) {
       const errors = fieldErrors(err);
       setText('[data-err="calib"]', Object.entries(errors).map(([k, v]) => (k === "_form" ? v : `${k}: ${v}`)).join("; "));
+    } finally {
+      button.disabled = false;
     }
   }
 }

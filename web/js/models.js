@@ -44,6 +44,10 @@ export class ModelsPanel {
       const row = e.target.closest("tr[data-model]");
       if (row) { this.shown = row.dataset.model; this.detail(this.models.find((m) => m.name === this.shown)); this.mark(); }
     });
+    // The bars are drawn for the canvas's size at the time: drawn again when it changes (a
+    // window widened, the page zoomed), else they stay stretched from the old size.
+    this.bars = null;
+    new ResizeObserver(() => this.drawBars()).observe($("#model-plot"));
     $("#model-figures").addEventListener("click", (e) => {
       const fig = e.target.closest("[data-figure]");
       if (fig) this.enlarge(fig.dataset.model, fig.dataset.figure);
@@ -104,7 +108,7 @@ export class ModelsPanel {
     if (!model) {
       setText("#model-title", "No active model — the shape comes from the camera");
       setText("#model-data", "");
-      table.innerHTML = ""; figures.innerHTML = ""; canvas.classList.add("hidden"); return;
+      table.innerHTML = ""; figures.innerHTML = ""; canvas.classList.add("hidden"); this.bars = null; return;
     }
     setText("#model-title", `${model.name === this.active ? "Active model" : "Model"}: ${model.name}` +
       `${model.variant ? ` (${model.variant}${model.width ? `, width ${model.width}` : ""})` : ""}`);
@@ -117,7 +121,7 @@ export class ModelsPanel {
         `<figcaption class="small muted">${escapeHtml(FIGURES[f] || f)}</figcaption></figure>`;
     }).join("") || '<p class="small muted">No figures beside this model.</p>';
     const t = tableOne(model);
-    if (!t.mean) { table.innerHTML = '<tr><td class="muted">no per-joint metrics in the sidecar</td></tr>'; canvas.classList.add("hidden"); return; }
+    if (!t.mean) { table.innerHTML = '<tr><td class="muted">no per-joint metrics in the sidecar</td></tr>'; canvas.classList.add("hidden"); this.bars = null; return; }
     const ci = t.ci || [];
     const over = t.trials != null ? `${t.trials} test trials never seen in training${t.rows != null ? `, ${t.rows} rows` : ""}` : "held-out test trials";
     // One row a joint (1 proximal .. 5 distal), then the total: it reads down like Table I.
@@ -129,7 +133,13 @@ export class ModelsPanel {
       `95 % intervals ${escapeHtml(t.method ? `(${t.method})` : "over trials")}; R² ${num(t.r2, 5)}</caption>` +
       `<thead><tr><th></th><th>mean mm</th><th>95 % CI mm</th><th>SE mm (rows)</th></tr></thead><tbody>${rows.join("")}</tbody>`;
     canvas.classList.remove("hidden");
-    requestAnimationFrame(() => drawBars(canvas, t.mean, ci));
+    this.bars = { mean: t.mean, ci };
+    requestAnimationFrame(() => this.drawBars());
+  }
+
+  drawBars() {
+    const canvas = $("#model-plot");
+    if (this.bars && !canvas.classList.contains("hidden")) drawBars(canvas, this.bars.mean, this.bars.ci);
   }
 
   enlarge(name, figure) {
@@ -138,7 +148,9 @@ export class ModelsPanel {
     const img = $("#figure-img");
     img.src = `/api/models/${encodeURIComponent(name)}/figures/${figure}`;
     img.alt = `${name} ${FIGURES[figure] || figure}`;
-    if (!dialog.open) dialog.showModal();
+    // Non-modal, like every dialog of the page: a modal one made the rest of the page inert,
+    // the STOP button with it, for as long as a figure was enlarged.
+    if (!dialog.open) dialog.show();
   }
 
   async activate(name) {

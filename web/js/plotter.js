@@ -6,6 +6,8 @@
 // newest sample ("live") until it is frozen, panned or zoomed into the past; then it stays put
 // while data keep arriving.
 
+import { redrawWhenDirty } from "./redraw.js";
+
 const css = (name) => getComputedStyle(document.documentElement).getPropertyValue(name).trim();
 
 export const MIN_WINDOW_S = 1;
@@ -63,8 +65,7 @@ export class StripChart {
     this.colors = { text: css("--text"), muted: css("--muted"), line: css("--line") };
     new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
     this.attachPointer();
-    const loop = () => { if (this.dirty) this.draw(); requestAnimationFrame(loop); };
-    requestAnimationFrame(loop);
+    redrawWhenDirty(this);
   }
 
   get newest() { return this.count ? this.t[(this.head - 1 + this.capacity) % this.capacity] : 0; }

@@ -98,11 +98,12 @@ export class RackControls {
   async slide(side) {
     const raw = $("#slide-target").value.trim();
     const mm = raw === "" ? NaN : Number(raw);
-    if (!Number.isFinite(mm)) {
+    const target = Math.round(mm / this.mmPerCount);
+    // 1e308 mm is a finite number of mm but no number of counts ("Infinity counts").
+    if (!Number.isFinite(mm) || !Number.isSafeInteger(target)) {
       this.message("rack target: a depth in mm, e.g. 41.25", "bad");
       return false;
     }
-    const target = Math.round(mm / this.mmPerCount);
     return this.send("/api/rig/slide", { side, target }, `slide ${SIDES[side]} → ${mm.toFixed(2)} mm (${target} counts)`);
   }
 

@@ -6,6 +6,7 @@
 // requestAnimationFrame when a new frame has arrived (or the canvas was resized).
 
 import { bandPolygon } from "./band.js";
+import { redrawWhenDirty } from "./redraw.js";
 
 const VIEW = { xMin: -12, xMax: 114, yMin: -92, yMax: 92 };  // tool frame, mm
 const CAPTION_LINE_PX = 16;
@@ -25,20 +26,25 @@ export class ShapeView {
     this.frame = null;
     this.live = false;
     this.dirty = true;
-    this.rateHz = 0;
     this.showTruth = true;  // the camera's joints as a reference (the switch, camera_ref.js)
     this.arrivals = [];
+    this.lastFrameAt = 0;  // performance.now() of the newest frame
+    this.waiting = "waiting for the shape stream …";  // the caption before the first frame
     this.drawn = { joints: [], captions: [], boxes: { axisLabels: [], captions: [], plot: null } };
     this.colors = { accent: css("--accent"), truth: css("--warn"), bad: css("--bad"),
       text: css("--text"), muted: css("--muted"), line: css("--line"), good: css("--good") };
     new ResizeObserver(() => { this.dirty = true; }).observe(canvas);
-    const loop = () => { if (this.dirty) this.draw(); requestAnimationFrame(loop); };
-    requestAnimationFrame(loop);
+    redrawWhenDirty(this);
   }
 
   /** Whether the camera's joints (and the error segments to them) are drawn. */
   setShowTruth(show) {
     if (this.showTruth !== show) { this.showTruth = show; this.dirty = true; }
+  }
+
+  /** What the canvas says before the first frame (the rig down: why no frame comes). */
+  setWaiting(text) {
+    if (this.waiting !== text) { this.waiting = text; this.dirty = true; }
   }
 
   /** Whether the stream is up; a dead stream greys the last frame out. */
@@ -47,14 +53,27 @@ export class ShapeView {
   }
 
   update(frame) {
-    // Frames per second over the last two seconds (robust to bursty delivery).
     const now = performance.now();
     this.arrivals.push(now);
-    while (this.arrivals.length && now - this.arrivals[0] > 2000) this.arrivals.shift();
-    const span = (now - this.arrivals[0]) / 1000;
-    this.rateHz = this.arrivals.length > 1 && span > 0 ? (this.arrivals.length - 1) / span : 0;
+    this.dropOldArrivals(now);
+    this.lastFrameAt = now;
     this.frame = frame;
     this.dirty = true;
+  }
+
+  /** Frames per second over the last two seconds (robust to bursty delivery), as of now: a
+   *  stream that stopped reads 0 Hz two seconds later, not its last rate for ever. */
+  get rateHz() {
+    this.dropOldArrivals(performance.now());
+    const n = this.arrivals.length;
+    const span = n > 1 ? (this.arrivals[n - 1] - this.arrivals[0]) / 1000 : 0;
+    return span > 0 ? (n - 1) / span : 0;
+  }
+
+  dropOldArrivals(now) {
+    let drop = 0;
+    while (drop < this.arrivals.length && now - this.arrivals[drop] > 2000) drop++;
+    if (drop) this.arrivals.splice(0, drop);
   }
 
   /** Pixel transform: CDM pointing up the screen (+x up), +y (positive bend) to the left. */
@@ -72,12 +91,15 @@ export class ShapeView {
     const spanY = VIEW.yMax - VIEW.yMin;
     const spanX = VIEW.xMax - VIEW.xMin;
     const s = Math.min((w - 2 * pad) / spanY, (h - pad - bottom) / spanX);
+    // A canvas too small for the margins (not laid out yet, or squeezed) has no plot: the
+    // scale would be negative, and a band circle of negative radius throws.
+    if (!(s > 0)) return { w, h, s: 0, dpr, room: false };
     const ox = w / 2 + ((VIEW.yMax + VIEW.yMin) / 2) * s;
     const oy = pad + (h - pad - bottom) / 2 + ((VIEW.xMax + VIEW.xMin) / 2) * s;
     const px = (x, y) => [ox - y * s, oy - x * s];
     const [left, top] = px(VIEW.xMax, VIEW.yMax);
     const [right, floor] = px(VIEW.xMin, VIEW.yMin);
-    return { w, h, s, dpr, px, plot: { left, top, right, bottom: floor } };
+    return { w, h, s, dpr, px, room: true, plot: { left, top, right, bottom: floor } };
   }
 
   draw() {
@@ -87,8 +109,9 @@ export class ShapeView {
     const c = this.colors;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.clearRect(0, 0, L.w, L.h);
-    this.drawn = { joints: [], captions: [], band: null, truthDrawn: false,
-      boxes: { axisLabels: [], captions: [], plot: L.plot } };
+    this.drawn = { joints: [], captions: [], band: null, truthDrawn: false, room: L.room,
+      boxes: { axisLabels: [], captions: [], plot: L.plot ?? null } };
+    if (!L.room) return;  // drawn again when the canvas is resized (the ResizeObserver)
     this.drawGrid(L);
     const f = this.frame;
     // The straight CDM, for reference.
@@ -104,7 +127,7 @@ export class ShapeView {
     ctx.fillRect(bx - 16 * L.s, by, 32 * L.s, 8 * L.s);
     ctx.fillStyle = "#4a7dff";
     for (const yy of [-6, 6]) { const [px, py] = L.px(-3, yy); this.dot(px, py, 3.5 * L.dpr); }
-    if (!f) { this.captions(L, ["waiting for the shape stream …"]); return; }
+    if (!f) { this.captions(L, [this.waiting]); return; }
 
     const curve = f.curve || [];
     this.drawBand(L, curve, (f.joints || []).filter((j) => !j.stale));
@@ -364,10 +387,19 @@ export class ShapeView {
     ctx.textBaseline = "middle";
     const shown = lines.slice(0, CAPTION_LINES);
     const line = CAPTION_LINE_PX * L.dpr;
+    const room = L.w - 8 * L.dpr;
     shown.forEach((text, i) => {
       const y = L.h - (shown.length - i - 0.5) * line - 4 * L.dpr;
+      // A narrow canvas (a phone, a squeezed window) gets the whole sentence smaller, not cut
+      // off at both ends.
+      let w = ctx.measureText(text).width;
+      const font = ctx.font;
+      if (w > room && room > 0) {
+        ctx.font = `${(12 * L.dpr * room) / w}px system-ui, sans-serif`;
+        w = ctx.measureText(text).width;
+      }
       ctx.fillText(text, L.w / 2, y);
-      const w = ctx.measureText(text).width;
+      ctx.font = font;
       this.drawn.boxes.captions.push({ left: L.w / 2 - w / 2, right: L.w / 2 + w / 2, top: y - line / 2 + 2 * L.dpr, bottom: y + line / 2 - 2 * L.dpr });
     });
     this.drawn.captions = shown;

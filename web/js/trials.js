@@ -13,6 +13,8 @@ export class TrialsPanel {
     this.current = null;      // status of the trial shown
     this.rowsOf = null;       // trial id whose rows the table holds
     this.rowCount = 0;
+    this.lastRowIndex = -1;   // the newest row in the table: an event's row at or before it is had
+    this.pendingRows = null;  // rows of rowsOf that came while its rows were loading
     this.available = true;
     this.pollTimer = null;
     this.form.addEventListener("submit", (e) => { e.preventDefault(); this.start(); });
@@ -110,8 +112,12 @@ export class TrialsPanel {
   /** The queue: every trial waiting (queued, or held by an e-stop), its spec, why it waits. */
   async refreshQueue() {
     if (!this.available) return;
+    // Only the newest request's answer is shown: an older one landing last would put back a
+    // queue that has changed (and, were it empty, stop the 2 s re-poll with it).
+    const asked = this.queueAsked = (this.queueAsked ?? 0) + 1;
     let list;
     try { list = await get("/api/trials/queue"); } catch { return; }
+    if (asked !== this.queueAsked) return;
     this.renderQueue(Array.isArray(list) ? list : []);
   }
 
@@ -169,15 +175,34 @@ export class TrialsPanel {
     if (this.rowsOf !== id) {
       this.rowsOf = id;
       this.rowCount = 0;
+      this.lastRowIndex = -1;
+      // Rows committed after the daemon read the list below come as events before its answer
+      // does: kept here, they join the table after it (they used to be dropped).
+      this.pendingRows = [];
       $("#rows-table tbody").innerHTML = "";
       try {
         const { rows } = await get(`/api/trials/${id}/rows`);
+        if (this.rowsOf !== id) return;  // another trial was shown meanwhile
         for (const r of rows.slice(-MAX_ROWS_SHOWN)) this.addRow(r, false);
         this.rowCount = rows.length;
+        if (rows.length) this.lastRowIndex = rows[rows.length - 1].index;
       } catch { /* rows come with the events */ }
+      if (this.rowsOf !== id) return;
+      const pending = this.pendingRows;
+      this.pendingRows = null;
+      for (const r of pending) this.takeRow(r);
       this.renderCount();
     }
     await this.refresh(id);
+  }
+
+  /** A row from the events, once: the list loaded by show() may already hold it. */
+  takeRow(r) {
+    if (r.index <= this.lastRowIndex) return;
+    this.lastRowIndex = r.index;
+    this.addRow(r, true);
+    this.rowCount++;
+    this.renderCount();
   }
 
   async refresh(id = this.current?.id) {
@@ -202,13 +227,14 @@ export class TrialsPanel {
     const id = ev.trial_id;
     if (topic === "trial.prompt") { prompt(ev); return; }
     if (topic === "trial.state") this.queueChanged();
+    if (topic === "trial.row" && ev.row && id === this.rowsOf) {
+      if (this.pendingRows) this.pendingRows.push(ev.row);
+      else this.takeRow(ev.row);
+      return;
+    }
     if (topic === "trial.state" && ev.state === "running" && id !== this.current?.id) { this.show(id); return; }
     if (id !== this.current?.id) return;
-    if (topic === "trial.row" && ev.row) {
-      this.addRow(ev.row, true);
-      this.rowCount++;
-      this.renderCount();
-    } else if (topic === "trial.progress") {
+    if (topic === "trial.progress") {
       this.render({ ...this.current, progress: { done: ev.done, total: ev.total }, eta_s: ev.eta_s });
     } else if (topic === "trial.state") {
       this.render({ ...this.current, state: ev.state, reason: ev.reason });
