@@ -119,3 +119,35 @@ async def test_a_motion_refused_as_unarmed_is_an_unheard_restart_and_latches(
         status = latch.status()
         assert status["latched"] and status["source"] == "restart", status
         assert "unheard" in str(status["detail"]) and "A 600" in str(status["detail"])
+
+
+async def test_a_refusal_that_comes_before_the_next_arms_ack_is_the_restart_already_heard(
+        peer: ScriptedPeer) -> None:
+    # A MOVE written as the rig browned out is refused after the restart's HELLO and EVT RESET,
+    # and can be refused after a later motion's ARM was written (the rig read the MOVE first):
+    # the same restart, counted once; the later motion goes once its ARM is answered.
+    async with linked(peer, ("arm",)) as link:
+        peer.send(sample(0, 0))
+        await heard(link, 0)
+        await moved(peer, link, 0, arm_first=True)
+        stale = asyncio.create_task(link.move("A", 40, wait=False))
+        written = await next_command(peer)
+        assert isinstance(written, p.Move) and written.target == 40
+        peer.send(p.encode(p.Hello("scripted", "0.1", 1, ("arm",)))
+                  + p.encode(p.Event("RESET", "BOR")) + sample(0, 0))
+        async with asyncio.timeout(2.0):
+            while link.counters.firmware_resets == 0:
+                await asyncio.sleep(0.01)
+        assert await link.wait_counts_heard(2.0)
+        later = asyncio.create_task(link.move("B", 30, wait=False))
+        arm = await next_command(peer)
+        assert isinstance(arm, p.Arm)
+        peer.send(p.encode(p.Ack(written.id, False, p.UNARMED_REASON)))
+        with pytest.raises(MotionInterrupted):
+            await asyncio.wait_for(stale, 2.0)
+        peer.send(p.encode(p.Ack(arm.id, True)))
+        move = await next_command(peer)
+        assert isinstance(move, p.Move) and move.actuator == "B"
+        peer.send(p.encode(p.Ack(move.id, True)))
+        await asyncio.wait_for(later, 2.0)
+        assert link.counters.firmware_resets == 1

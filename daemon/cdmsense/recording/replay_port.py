@@ -3,7 +3,7 @@ recorded samples as protocol lines, when the timeline says, so they go through t
 decoder, link, estimator and stream as a live rig's.
 
 It answers like firmware: HELLO with the recorded identity (capabilities dropped), ACK to
-PING, RATE, ZERO and STOP, and refuses MOVE and SLIDE: a recording cannot move.
+PING, RATE, ZERO, STOP and ARM, and refuses MOVE, SLIDE and HOME: a recording cannot move.
 """
 
 from __future__ import annotations
@@ -81,10 +81,10 @@ class ReplayPort:
             match message:
                 case p.HelloRequest():
                     self._pending.append(p.encode(self._hello))
-                case p.Move(ident) | p.Slide(ident):
+                case p.Move(ident) | p.Slide(ident) | p.Home(ident):
                     self._pending.append(p.encode(p.Ack(
                         ident, False, "replay: a recording cannot move")))
-                case p.Ping(ident) | p.Rate(ident) | p.Zero(ident) | p.Stop(ident):
+                case p.Ping(ident) | p.Rate(ident) | p.Zero(ident) | p.Stop(ident) | p.Arm(ident):
                     self._pending.append(p.encode(p.Ack(ident, True)))
                 case _:
                     pass

@@ -135,7 +135,9 @@ class RigLink:
         # Firmware with the ``arm`` capability holds motion after a restart that lost its counts
         # until the host's ARM: sent before the first motion after any HELLO or EVT RESET, once
         # the interlock and the first sample have let that motion go (docs/protocol.md, "Resets").
-        self._arm_wanted = True
+        # HELLOs and EVT RESETs heard, and how many of them the last ARM's ACK answered.
+        self._restarts_heard = 0
+        self._armed_for = -1
         self._arm_lock = asyncio.Lock()
 
     # --- public state -----------------------------------------------------------------------
@@ -500,7 +502,7 @@ class RigLink:
             case p.Event(kind, detail):
                 self.counters.device_events += 1
                 if kind == "RESET":
-                    self._arm_wanted = True
+                    self._restarts_heard += 1
                     if detail.endswith(KEPT_SUFFIX):
                         self.counters.resets_counts_kept += 1
                     else:
@@ -540,7 +542,7 @@ class RigLink:
         self.hello = hello
         self._last_seq = None
         self._hello_seen.set()
-        self._arm_wanted = True
+        self._restarts_heard += 1
         if rebooted:
             # An unsolicited HELLO while connected means the board restarted under us.
             self.counters.firmware_resets += 1
@@ -552,11 +554,12 @@ class RigLink:
 
     def _refused_unarmed(self, what: str) -> MotionInterrupted:
         """The firmware refused a motion as unarmed: it restarted without its counts. Heard of
-        (a HELLO or EVT RESET since the last ARM), that restart is being dealt with; unheard
+        (a HELLO or EVT RESET that no ARM's ACK has answered yet: the refusal of a motion sent
+        before an ARM comes ahead of the ARM's ACK), that restart is being dealt with; unheard
         (both lines lost), it is dealt with now as an unsolicited HELLO and an EVT RESET that
         lost the counts would be: the reset watch latches if a tendon may be pulled."""
-        if not self._arm_wanted:
-            self._arm_wanted = True
+        if self._armed_for == self._restarts_heard:
+            self._restarts_heard += 1
             self.counters.firmware_resets += 1
             self._counts_heard.clear()
             self._interrupt_motions(InterruptCause.RESET, "firmware reset")
@@ -575,16 +578,14 @@ class RigLink:
         if "arm" not in self.caps:
             return
         async with self._arm_lock:
-            if not self._arm_wanted:
+            heard = self._restarts_heard
+            if self._armed_for == heard:
                 return
-            self._arm_wanted = False
-            try:
-                await self._command(p.Arm(self._new_id()), "ARM")
-            except BaseException:
-                self._arm_wanted = True
-                raise
+            await self._command(p.Arm(self._new_id()), "ARM")
+            self._armed_for = heard
         self._check_interlock(what)
-        if self._arm_wanted or (self._heard_before and not self._counts_heard.is_set()):
+        if self._restarts_heard != heard or (self._heard_before
+                                             and not self._counts_heard.is_set()):
             raise MotionInterrupted(InterruptCause.RESET, f"{what} not sent: the rig restarted "
                                     "while it was armed")
 

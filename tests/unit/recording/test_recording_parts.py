@@ -134,9 +134,11 @@ async def test_replay_port_answers_like_firmware_and_refuses_motion() -> None:
     port = await opener.open()
     decoder = p.LineDecoder("device")
     assert decoder.feed(await port.read()) == [p.Hello("replay", "1")]
-    await port.write(p.encode(p.Move(5, "A", 100)) + p.encode(p.Ping(6)))
+    await port.write(p.encode(p.Move(5, "A", 100)) + p.encode(p.Ping(6))
+                     + p.encode(p.Home(7, "B")) + p.encode(p.Arm(8)))
     assert decoder.feed(await port.read()) == [
-        p.Ack(5, False, "replay: a recording cannot move"), p.Ack(6, True)]
+        p.Ack(5, False, "replay: a recording cannot move"), p.Ack(6, True),
+        p.Ack(7, False, "replay: a recording cannot move"), p.Ack(8, True)]
     got: list[object] = []
     async with asyncio.timeout(5):
         while len(got) < 3:
