@@ -155,7 +155,11 @@ async def test_the_camera_switch_hides_its_joints_and_is_remembered(
         assert not await page.locator("#show-camera").is_checked()
         await page.wait_for_timeout(500)
         assert (await drawn(page))["truthDrawn"] is False
-        assert await page.evaluate("window.cdmsense.shapeView.frame.truth") is not None
+        # Waited for, not read once: a frame carries the camera's joints only while its last
+        # picture is fresh, and on a loaded machine one frame may come without (a CI run).
+        await page.wait_for_function("window.cdmsense.shapeView.frame.truth != null",
+                                     timeout=10000)
+        assert (await drawn(page))["truthDrawn"] is False
         await page.click("#show-camera")
         await page.wait_for_function("window.cdmsense.shapeView.drawn.truthDrawn === true",
                                      timeout=5000)

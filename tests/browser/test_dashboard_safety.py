@@ -33,9 +33,13 @@ BETWEEN_1_AND_2 = (SECTION_COUNTS[0] + SECTION_COUNTS[1]) // 2
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     # The one-joint fast model (without a camera the daemon would pick the full-shape one):
     # these tests watch one joint's estimate age while the sensors slide to another section.
+    # The twin's watchdog at 60 s: these tests are about the page's e-stop, and one trip of a
+    # 2 s watchdog on a loaded machine (a CI run saw it) latched the e-stop for the rest of the
+    # module; the watchdog's own tests are tests/firmware and tests/integration's.
     with running_daemon(tmp_path_factory.mktemp("safety"), "--rig", "sim", "--camera", "none",
                         "--model", str(REPO / "models" / "fast.onnx"),
-                        env={"CDMSENSE_MODEL_BUDGET_US": "1"}) as d:
+                        env={"CDMSENSE_MODEL_BUDGET_US": "1",
+                             "CDMSENSE_SIM_WATCHDOG_S": "60"}) as d:
         assert wait_until(lambda: rig_ready(d), 15), d.log_text()
         yield d
 

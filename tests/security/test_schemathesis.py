@@ -29,13 +29,16 @@ MAX_WAIT_S = 1.0  # s: the longest wait a generated MOVE, SLIDE or HOME may ask 
 # to get there (up to 3.6 s for the full 1440 steps at 400 steps/s), and such waits made this
 # test's time swing between 5 and 67 s with the examples drawn. Its watchdog is set to 60 s of
 # twin time, so the daemon's pings (every 0.5 s) still keep it quiet.
-FAST_TWIN = {"CDMSENSE_SIM_TIME_SCALE": "10", "CDMSENSE_SIM_WATCHDOG_S": "60"}
+# The twin at its own pace with its watchdog at 60 s: a generated RATE goes up to 500 Hz, which
+# the daemon must keep up with; the 10x twin made that 5000 lines/s, and a command's ACK queued
+# behind the samples missed its 1 s (504s a CI run and a quiet one saw).
+TWIN = {"CDMSENSE_SIM_WATCHDOG_S": "60"}
 
 
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     with running_daemon(tmp_path_factory.mktemp("fuzz"), "--rig", "sim",
-                        env=FAST_TWIN) as daemon:
+                        env=TWIN) as daemon:
         with daemon.client() as client:
             assert wait_until(lambda: client.get("/api/status").json()["rig"]["connected"], 15)
         yield daemon

@@ -147,15 +147,13 @@ def test_every_example_line_in_the_docs_decodes() -> None:
     from pathlib import Path
 
     doc = (Path(__file__).parents[3] / "docs" / "protocol.md").read_text()
-    lines = [part.split("`")[1] for part in doc.splitlines()
-             if part.startswith("| host") or part.startswith("| device")]
-    lines = [line for line in lines if line.startswith("$")]
-    assert len(lines) >= 14
-    for line in lines:
-        direction = "host" if line.split(",")[0].split("*")[0] in (
-            "$MOVE", "$STOP", "$ZERO", "$RATE", "$SLIDE", "$HOME", "$PING") \
-            or line.startswith("$HELLO*") \
-            else "device"
+    # Each example row: | host → device | `$…` | (decoded as the side that receives it).
+    rows = [(part.split("|")[1].strip(), part.split("`")[1]) for part in doc.splitlines()
+            if part.startswith("| host") or part.startswith("| device")]
+    rows = [(sender, line) for sender, line in rows if line.startswith("$")]
+    assert len(rows) >= 14
+    for sender, line in rows:
+        direction = "host" if sender.startswith("host") else "device"
         (decoded,) = p.LineDecoder(direction).feed(line.encode() + b"\n")
         assert not isinstance(decoded, p.LineError), line
         assert p.encode(decoded) == line.encode() + b"\n"
