@@ -13,7 +13,7 @@ from playwright.async_api import Browser, async_playwright
 
 from support.browser import CHROMIUM, CHROMIUM_ARGS, ExternalDaemon, chromium_present, rig_ready
 from support.ci import in_ci
-from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.daemon import PATIENT_TWIN, DaemonProcess, running_daemon, wait_until
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -32,8 +32,9 @@ def daemon(request: pytest.FixtureRequest,
            tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     """One daemon on the twin for the module (each test leaves the actuators at 0).
 
-    A module's ``DAEMON_ENV`` (a dict) is added to the daemon's environment: a module whose
-    tests are not about how long the rig takes sets it to ``support.daemon.FAST_TWIN``.
+    The twin's watchdog is ``support.daemon.PATIENT_TWIN``'s. A module's ``DAEMON_ENV`` (a
+    dict) is added to the daemon's environment: a module whose tests are not about how long
+    the rig takes sets it to ``support.daemon.FAST_TWIN``.
     ``CDMSENSE_BROWSER_DAEMON="http://127.0.0.1:PORT TOKEN"`` points the tests at a running
     daemon instead (one wired differently, say).
     """
@@ -42,7 +43,7 @@ def daemon(request: pytest.FixtureRequest,
         url, token = external.split()
         yield ExternalDaemon(url.rstrip("/"), token)  # type: ignore[misc]
         return
-    env: dict[str, str] | None = getattr(request.module, "DAEMON_ENV", None)
+    env = {**PATIENT_TWIN, **getattr(request.module, "DAEMON_ENV", {})}
     with running_daemon(tmp_path_factory.mktemp("daemon"), "--rig", "sim", env=env) as d:
         assert wait_until(lambda: rig_ready(d), 15), d.log_text()
         yield d

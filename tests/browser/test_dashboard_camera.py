@@ -11,7 +11,7 @@ import pytest
 from playwright.async_api import Browser
 
 from support.browser import DOCS_IMG, Console, open_dashboard, posted, rest, rig_ready
-from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.daemon import PATIENT_TWIN, DaemonProcess, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     """As `make run` starts it: the twin and its camera."""
     with running_daemon(tmp_path_factory.mktemp("daemon"), "--rig", "sim",
-                        "--camera", "sim") as d:
+                        "--camera", "sim", env=PATIENT_TWIN) as d:
         assert wait_until(lambda: rig_ready(d), 15), d.log_text()
         yield d
 

@@ -21,7 +21,7 @@ from playwright.async_api import Browser, Page
 from cdmsense.config import Settings
 from cdmsense.estimator.intervals import partner_of
 from support.browser import DOCS_IMG, REPO, Console, open_dashboard, r90_cells, rest, rig_ready
-from support.daemon import FAST_TWIN, DaemonProcess, running_daemon, wait_until
+from support.daemon import FAST_TWIN, PATIENT_TWIN, DaemonProcess, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -136,7 +136,7 @@ async def test_a_canvas_too_small_for_the_plot_draws_nothing_and_recovers(
 async def test_the_camera_switch_hides_its_joints_and_is_remembered(
         browser: Browser, tmp_path_factory: pytest.TempPathFactory) -> None:
     with running_daemon(tmp_path_factory.mktemp("cam"), "--rig", "sim", "--camera", "sim",
-                        "--model", str(REPO / "models" / "fast.onnx")) as daemon:
+                        "--model", str(REPO / "models" / "fast.onnx"), env=PATIENT_TWIN) as daemon:
         assert wait_until(lambda: rig_ready(daemon), 15), daemon.log_text()
         page = await open_dashboard(browser, daemon)
         await page.wait_for_function("window.cdmsense.shapeView.drawn.truthDrawn === true",

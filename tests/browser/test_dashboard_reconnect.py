@@ -8,14 +8,15 @@ import pytest
 from playwright.async_api import Browser
 
 from support.browser import REPO, free_port, open_dashboard, rig_ready
-from support.daemon import running_daemon, wait_until
+from support.daemon import PATIENT_TWIN, running_daemon, wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
 async def test_daemon_restart_banner_and_reconnect(browser: Browser, tmp_path: Path) -> None:
     port = free_port()
-    with running_daemon(tmp_path, "--rig", "sim", "--port", str(port)) as first:
+    with running_daemon(tmp_path, "--rig", "sim", "--port", str(port),
+                        env=PATIENT_TWIN) as first:
         assert wait_until(lambda: rig_ready(first), 15)
         page = await open_dashboard(browser, first)
         assert await page.locator("#banner.hidden").count() == 1
@@ -29,7 +30,7 @@ async def test_daemon_restart_banner_and_reconnect(browser: Browser, tmp_path: P
     # The daemon comes back with another model active: no model event tells the page, whose
     # events socket was down, so its panels reload when that socket is open again.
     with running_daemon(tmp_path, "--rig", "sim", "--port", str(port),
-                        "--model", str(REPO / "models" / "fast.onnx")) as second:
+                        "--model", str(REPO / "models" / "fast.onnx"), env=PATIENT_TWIN) as second:
         assert wait_until(lambda: rig_ready(second), 15)
         await page.wait_for_selector("tr.active[data-model='fast']", state="attached",
                                      timeout=20000)

@@ -10,7 +10,7 @@ import pytest
 from playwright.async_api import Browser
 
 from support.browser import open_dashboard
-from support.daemon import DaemonProcess, running_daemon, wait_until
+from support.daemon import PATIENT_TWIN, DaemonProcess, running_daemon, wait_until
 from support.recordings import write_recording
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -46,7 +46,7 @@ async def test_timeline_pauses_seeks_and_changes_speed(browser: Browser,
 
 
 async def test_live_rig_has_no_timeline(browser: Browser, tmp_path: Path) -> None:
-    with running_daemon(tmp_path, "--rig", "sim") as daemon:
+    with running_daemon(tmp_path, "--rig", "sim", env=PATIENT_TWIN) as daemon:
         page = await open_dashboard(browser, daemon)
         await page.wait_for_timeout(500)
         assert not await page.locator("#replay-bar").is_visible()

@@ -27,6 +27,12 @@ TEST_TOKEN = "integration-test-token-0123"
 # 0.5 s of wall time, keep it quiet as they do at 1x. The daemon's own timings (settle times,
 # the link's silence, timeouts) stay in wall time. Not for a test of rates or wall-clock bounds.
 FAST_TWIN: dict[str, str] = {"CDMSENSE_SIM_TIME_SCALE": "10", "CDMSENSE_SIM_WATCHDOG_S": "60"}
+# The twin at its own pace with its firmware watchdog at 60 s, for the dashboard's tests (none of
+# them is about the watchdog: tests/firmware, tests/integration and the twin's unit tests are).
+# A starved machine holds the daemon's pings and the twin's reads past the firmware's 2 s, and
+# one trip latches the e-stop for the rest of a module (a machine ~3x slower than usual tripped
+# it in most browser modules; the watchdog is a real e-stop, as it must be).
+PATIENT_TWIN: dict[str, str] = {"CDMSENSE_SIM_WATCHDOG_S": "60"}
 
 
 @dataclass
