@@ -521,8 +521,11 @@ def sim_dataset(out: Path, seed: int, sections: str, repeats: int, direction: st
     # The firmware's watchdog counts twin time. Sped up, 0.2 s of wall clock per twin-second
     # ended whole campaigns in a watchdog e-stop on a loaded machine (and always with camera
     # truth, whose 1080p frames stall the host longer), so the host gets the rig's 2 s of
-    # wall clock.
-    overrides: dict[str, Any] = {"watchdog_s": max(2.0, 2.0 * time_scale)}
+    # wall clock; with camera truth 10 s (its renders and segmentation share the twin's
+    # process and stall it longest). A trip holds the campaign, which a headless run has no
+    # operator to resume: sim-dataset then says so and exits 1.
+    wall_watchdog_s = 10.0 if ground_truth == "camera" else 2.0
+    overrides: dict[str, Any] = {"watchdog_s": max(2.0, wall_watchdog_s * time_scale)}
     if rig_seed is not None:
         overrides["rig_seed"] = rig_seed
     if distal_gain is not None:

@@ -9,6 +9,7 @@ import hashlib
 import io
 import json
 import stat
+import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -398,6 +399,28 @@ async def test_sim_dataset_writes_the_archive_and_its_csvs(tmp_path: Path) -> No
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         assert manifest["sha256"][f"paper/{path.name}"] == digest
     assert len(list((out / "full").glob("*.csv"))) == 2
+
+
+async def test_sim_dataset_held_by_the_watchdog_says_so_and_returns(tmp_path: Path) -> None:
+    """A headless run has no operator to resume a held campaign: the firmware's watchdog
+    tripping (a host that stalls longer than it) ends the run with the reason, at once. It
+    used to wait for the campaign's end for ever, at 100 % CPU with camera truth, past
+    pytest-timeout (whose exception the event loop's callbacks swallow)."""
+    from cdmsense.sim.params import TwinParams
+    from cdmsense.trials.simdataset import sim_dataset
+
+    spec = CampaignSpec(sections=[1], repeats=1, direction="positive", max_steps=40,
+                        settle_s=0.2, samples_per_step=4, frames_per_step=1)
+    # 0.3 s of watchdog at x1 against the host's 0.5 s pings: it trips within a second.
+    params = TwinParams.clean(12, watchdog_s=0.3)
+    started = time.monotonic()
+    with pytest.raises(RuntimeError) as raised:
+        async with asyncio.timeout(60):
+            await sim_dataset(tmp_path / "held", 12, spec, time_scale=1.0, params=params)
+    assert time.monotonic() - started < 30
+    message = str(raised.value)
+    assert "watchdog" in message and ("held" in message or "could not start" in message), message
+    assert not (tmp_path / "held" / "cdmsense-dataset-seed12.zip").exists()
 
 
 async def test_a_resume_in_the_straighten_phase_comes_down_from_the_peak(

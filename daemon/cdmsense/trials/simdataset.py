@@ -30,6 +30,7 @@ import numpy as np
 
 from cdmsense.camera.averaging import JointsAverage
 from cdmsense.clock import Clock, MonotonicClock
+from cdmsense.estop import EStopLatched
 from cdmsense.rig.link import LinkTiming, RigLink
 from cdmsense.rig.port import PortClosed
 from cdmsense.sim.camera_truth import CameraTruthModel
@@ -37,6 +38,7 @@ from cdmsense.sim.inprocess import InProcessTwin, running_inprocess_twin
 from cdmsense.sim.params import TwinParams
 from cdmsense.sim.world import TwinWorld
 from cdmsense.store.db import Store
+from cdmsense.store.records import CampaignRecord
 from cdmsense.trials.archive import extract_archive
 from cdmsense.trials.manager import TrialManager
 from cdmsense.trials.ports import GroundTruthSource
@@ -176,14 +178,17 @@ async def sim_dataset(
                                               twin_params.section_depth_counts(k)
                                               * twin_params.mm_per_count for k in range(1, 6)),
                                           link_backoff_s=0.02)
+                    hub = _ProgressHub(on_progress)
                     manager = TrialManager(store, link, camera=camera, clock=clock,
-                                           config=config, identity=lambda: identity,
-                                           hub=_ProgressHub(on_progress))
+                                           config=config, identity=lambda: identity, hub=hub)
                     await link.wait_connected(10.0)
                     await manager.start()
                     try:
-                        campaign = manager.submit_campaign(spec)
-                        done = await manager.wait_campaign(campaign.id, timeout_s=timeout_s)
+                        try:
+                            campaign = manager.submit_campaign(spec)
+                        except EStopLatched as exc:  # the watchdog tripped before it began
+                            raise RuntimeError(f"the campaign could not start: {exc}") from None
+                        done = await _until_ended_or_held(manager, hub, campaign.id, timeout_s)
                         if done.state != "completed":
                             raise RuntimeError(
                                 f"campaign {done.id} ended {done.state}: {done.reason}")
@@ -203,13 +208,47 @@ async def sim_dataset(
     return archive
 
 
+async def _until_ended_or_held(manager: TrialManager, hub: _ProgressHub, campaign_id: int,
+                               timeout_s: float | None) -> CampaignRecord:
+    """The campaign once it has ended; ``RuntimeError`` as soon as it is held instead.
+
+    A held campaign (an e-stop, the firmware's watchdog on a host that stalled) waits for an
+    operator's resume, and a headless run has none: waiting for its end would wait for ever.
+    """
+    ended = asyncio.create_task(manager.wait_campaign(campaign_id, timeout_s=timeout_s),
+                                name="sim-dataset-campaign-end")
+    held = asyncio.create_task(hub.held.wait(), name="sim-dataset-campaign-held")
+    try:
+        await asyncio.wait({ended, held}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in (ended, held):
+            task.cancel()
+        await asyncio.gather(ended, held, return_exceptions=True)
+    if ended.done() and not ended.cancelled():
+        return ended.result()  # raises what the wait raised (its timeout)
+    engagement = manager.estop.engagement
+    why = (f"by the e-stop ({engagement.describe()})" if engagement is not None
+           else f"({hub.held_reason})")
+    raise RuntimeError(f"campaign {campaign_id} was held {why}, and sim-dataset has no operator "
+                       "to resume it; the rows so far are discarded. A firmware watchdog stop "
+                       "means the host stalled for longer than the twin's watchdog: a busy "
+                       "machine, or a --time-scale too high for it")
+
+
 class _ProgressHub:
-    """Forwards campaign progress to a callback (the CLI's progress line)."""
+    """Forwards campaign progress to a callback (the CLI's progress line), and notices when the
+    campaign is held (:attr:`held`, :attr:`held_reason`)."""
 
     def __init__(self, on_progress: Callable[[dict[str, Any]], None] | None) -> None:
         self._on_progress = on_progress
+        self.held = asyncio.Event()
+        self.held_reason = ""
 
     def publish(self, topic: str, payload: dict[str, Any]) -> None:
+        held = topic == "campaign.state" and payload.get("state") == "paused"
+        if held and not self.held.is_set():
+            self.held_reason = str(payload.get("reason", ""))
+            self.held.set()
         if self._on_progress is not None and topic in ("campaign.progress", "campaign.state"):
             self._on_progress({"topic": topic, **payload})
 
