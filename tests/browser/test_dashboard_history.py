@@ -15,7 +15,11 @@ import pytest
 from playwright.async_api import Browser, expect
 
 from support.browser import DOCS_IMG, Console, answers_held_back, open_dashboard, rest, status
-from support.daemon import DaemonProcess
+from support.daemon import FAST_TWIN, DaemonProcess
+
+# A 10x twin (FAST_TWIN): the finished trials behind the list were most of the wait; what is
+# checked is the list, the dialog and what the store keeps, not the rig's pace.
+DAEMON_ENV = FAST_TWIN
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
