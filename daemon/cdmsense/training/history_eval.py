@@ -505,15 +505,37 @@ def targets_markdown(report: dict[str, Any]) -> str:
     every = report["timing"].get("runs_p99_us") or []
     runs = "" if len(every) < 2 else (
         f", the median of {len(every)} runs (their p99s {min(every):.1f}–{max(every):.1f} µs)")
-    return "\n".join([
+    lines = [
         "| target | measured | met |", "|---|---|---|",
         f"| straightening rows: the history model's error ≥ {100 * red['target']:.0f} % below "
         f"the stateless one's (a change ≤ {-100 * red['target']:.0f} %) | "
         f"{-100 * red['value']:+.1f} % [{-100 * hi:+.1f}, {-100 * lo:+.1f}] | "
         f"{'yes' if red['met'] else '**no**'} |",
-        f"| p99 per estimate in the daemon, one thread ≤ {p99['target']:.0f} µs | "
-        f"{p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}){runs}{cpu} | "
-        f"{'yes' if p99['met'] else '**no**'} |"])
+        f"| p99 per estimate in the daemon, one thread ≤ {p99['target']:.0f} µs: calls back to "
+        f"back | {p99['value']:.1f} µs (load {report['timing']['load_avg_1min']}){runs}{cpu} | "
+        f"{'yes' if p99['met'] else '**no**'} |"]
+    paced = report.get("timing_paced")
+    if paced is not None:
+        lines.append(_paced_target_row(paced, p99["target"]))
+    return "\n".join(lines)
+
+
+def _paced_target_row(paced: dict[str, Any], target_us: float) -> str:
+    """The same target at the daemon's pace, beside the numpy reference's slowdown."""
+    from cdmsense.training.history_pace import slowdowns
+
+    gap = f"{paced['gap_ms']:g} ms apart"
+    rows = paced["rows"]
+    history = rows[f"history (Estimator.note_seq + predict), {gap}"]
+    slower = slowdowns(paced)
+    ref = slower["numpy reference: three 128x128 matmuls, no ONNX"]
+    own = slower["history (Estimator.note_seq + predict)"]
+    met = history["p99_us"] <= target_us
+    return (f"| the same, at the daemon's pace: one call {gap} (20 Hz) | "
+            f"{history['p99_us']:.1f} µs (load {paced['load_avg_1min']}), {own:.0f}× its p99 back "
+            f"to back; a numpy reference with no ONNX in it {ref:.0f}× slower the same way: the "
+            f"machine's caches after a gap, not the model | "
+            f"{'yes' if met else '**no**, on this VM'} |")
 
 
 def main(argv: list[str] | None = None) -> int:
