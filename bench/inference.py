@@ -37,7 +37,12 @@ import numpy as np
 
 from cdmsense.estimator import Estimator, OnnxModel
 from cdmsense.estimator.state import HistoryOnnxModel, load_model
-from cdmsense.estimator.timing import cpu_time_calls, time_calls, time_paced_calls
+from cdmsense.estimator.timing import (
+    cpu_time_calls,
+    stream_call,
+    time_calls,
+    time_paced_calls,
+)
 
 PAPER_LATENCY_US = 1160.0
 REPO = Path(__file__).resolve().parents[1]
@@ -189,16 +194,7 @@ def paced(models_dir: Path, calls: int, gap_ms: float) -> list[dict[str, Any]]:
 
 def _history_in_estimator(path: Path, x: np.ndarray, calls: int) -> dict[str, Any]:
     """A history model as the stream calls it: the sample's seq noted, then predict."""
-    est = Estimator([path.parent], active=path)
-    seq = 0
-
-    def call(a: float, b: float, c: float, d: float) -> object:
-        nonlocal seq
-        seq += 1
-        est.note_seq(seq)
-        return est.predict(a, b, c, d, 3)
-
-    t = time_calls(call, x, calls)
+    t = time_calls(stream_call(Estimator([path.parent], active=path)), x, calls)
     return {"what": f"Estimator ({path.stem}: note_seq+predict)", "width": None,
             "precision": "", "outputs": None, **t}
 
@@ -208,17 +204,11 @@ def daemon_paths_cpu(models_dir: Path, x: np.ndarray, calls: int) -> list[dict[s
     same Estimator path, in thread CPU time, in the same run (one after the other, twice, so
     a burst of load on the machine does not favour one)."""
     paths = [p for p in (models_dir / "history.onnx", models_dir / "fast.onnx") if p.is_file()]
-    ests = {p.stem: Estimator([models_dir], active=p) for p in paths}
-    seq = 0
-    results: dict[str, list[dict[str, float]]] = {name: [] for name in ests}
+    # One call per estimator, kept across the passes: each one's seq runs on unbroken.
+    stream = {p.stem: stream_call(Estimator([models_dir], active=p)) for p in paths}
+    results: dict[str, list[dict[str, float]]] = {name: [] for name in stream}
     for _ in range(2):
-        for name, est in ests.items():
-            def call(a: float, b: float, c: float, d: float, est: Estimator = est) -> object:
-                nonlocal seq
-                seq += 1
-                est.note_seq(seq)
-                return est.predict(a, b, c, d, 3)
-
+        for name, call in stream.items():
             results[name].append(cpu_time_calls(call, x, calls // 2))
     rows = []
     for name, parts in results.items():

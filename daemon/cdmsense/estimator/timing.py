@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from cdmsense.estimator.model import OnnxModel
+
+if TYPE_CHECKING:
+    from cdmsense.estimator.estimator import Estimator
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,6 +55,21 @@ def time_paced_calls(call: Callable[[float, float, float, float], object], input
     ``spin``, spent busy (the CPU never idles). Back to back, a call finds its weights and code
     in the core's caches; after a gap it finds what ran (or idled) meanwhile."""
     return _timed_calls(call, inputs, repeats, warmup, time.perf_counter_ns, gap_s, spin)
+
+
+def stream_call(est: Estimator, section: int = 3) -> Callable[[float, float, float, float],
+                                                              object]:
+    """``est`` called as the shape stream calls it: each sample's seq noted (a history model
+    keeps its state across consecutive ones), then the estimate at ``section``."""
+    seq = 0
+
+    def call(a: float, b: float, c: float, d: float) -> object:
+        nonlocal seq
+        seq += 1
+        est.note_seq(seq)
+        return est.predict(a, b, c, d, section)
+
+    return call
 
 
 def time_model(model: OnnxModel, inputs: FloatArray, repeats: int = 5000) -> dict[str, float]:

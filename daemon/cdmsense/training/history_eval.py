@@ -43,7 +43,7 @@ import numpy.typing as npt
 
 from cdmsense.estimator.model import OnnxModel
 from cdmsense.estimator.state import HistoryOnnxModel
-from cdmsense.estimator.timing import cpu_time_calls, time_calls
+from cdmsense.estimator.timing import cpu_time_calls, stream_call, time_calls
 from cdmsense.training.dataset import Split, Trial, load_dataset, targets_of
 from cdmsense.training.history import HISTORY_CONFIG
 from cdmsense.training.history_cli import add_campaigns
@@ -277,14 +277,8 @@ def timing(history: HistoryOnnxModel, fast: OnnxModel | None, x: FloatArray, cal
         stateless = Estimator([fast.path.parent], active=fast.path, cpu_clock=True)
         rows["fast (Estimator.predict, stateless)"] = time_calls(
             lambda a, b, c, d: stateless.predict(a, b, c, d, 3), x, calls)
-    est = Estimator([history.path.parent], active=history.path, cpu_clock=True)
-    seq = 0
-
-    def daemon_call(a: float, b: float, c: float, d: float) -> object:
-        nonlocal seq
-        seq += 1
-        est.note_seq(seq)
-        return est.predict(a, b, c, d, 3)
+    daemon_call = stream_call(Estimator([history.path.parent], active=history.path,
+                                        cpu_clock=True))
 
     rows["history (Estimator.note_seq + predict, as the stream calls it)"] = time_calls(
         daemon_call, x, calls)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from cdmsense.estimator.state import HistoryOnnxModel
-from cdmsense.estimator.timing import time_calls, time_paced_calls
+from cdmsense.estimator.timing import stream_call, time_calls, time_paced_calls
 from cdmsense.training.dataset import load_dataset
 
 Call = Callable[[float, float, float, float], object]
@@ -33,16 +33,8 @@ Call = Callable[[float, float, float, float], object]
 def _history_call(model: Path) -> Call:
     from cdmsense.estimator import Estimator
 
-    est = Estimator([model.parent], active=model, cpu_clock=True)
-    seq = 0
-
-    def call(a: float, b: float, c: float, d: float) -> object:
-        nonlocal seq
-        seq += 1
-        est.note_seq(seq)
-        return est.predict(a, b, c, d, 3)
-
-    return call
+    # cpu_clock: as the daemon builds its estimator (compose.build_services).
+    return stream_call(Estimator([model.parent], active=model, cpu_clock=True))
 
 
 def _reference() -> Call:
