@@ -5,20 +5,31 @@ The fixtures live here; the helpers the tests import are in ``support.browser``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
 
 import pytest
+import pytest_asyncio
 from playwright.async_api import Browser, async_playwright
 
 from support.browser import CHROMIUM, CHROMIUM_ARGS, ExternalDaemon, chromium_present, rig_ready
 from support.ci import in_ci
 from support.daemon import PATIENT_TWIN, DaemonProcess, running_daemon, wait_until
 
+HERE = Path(__file__).parent
+
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Without Chromium the browser tests are skipped, but in CI (``CI=true``) they fail:
-    .ci/run installs it (scripts/install-system-deps.sh), so its absence there is a fault."""
+    """Each browser module's tests share one event loop, so that they can share one Chromium
+    (``browser``). Without Chromium the browser tests are skipped, but in CI (``CI=true``) they
+    fail: .ci/run installs it (scripts/install-system-deps.sh), so its absence there is a
+    fault."""
+    module_loop = pytest.mark.asyncio(loop_scope="module")
+    for item in items:
+        if item.path.parent == HERE and pytest_asyncio.is_async_test(item):
+            item.add_marker(module_loop, append=False)
     if chromium_present() or in_ci():
         return
     skip = pytest.mark.skip(reason=f"no Chromium at {CHROMIUM} (apt-get install chromium)")
@@ -49,8 +60,10 @@ def daemon(request: pytest.FixtureRequest,
         yield d
 
 
-@pytest.fixture
-async def browser() -> AsyncIterator[Browser]:
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
+async def module_chromium() -> AsyncIterator[Browser]:
+    """One Chromium (and one Playwright driver) for a module's tests: starting both cost about
+    0.7 s a test on the idle machine, more under load, for 138 tests."""
     if not chromium_present():  # only in CI: elsewhere these tests were skipped
         pytest.fail(f"Chromium missing in CI: no {CHROMIUM} (scripts/install-system-deps.sh "
                     "installs it)")
@@ -60,3 +73,15 @@ async def browser() -> AsyncIterator[Browser]:
             yield b
         finally:
             await b.close()
+
+
+@pytest_asyncio.fixture(loop_scope="module")
+async def browser(module_chromium: Browser) -> AsyncIterator[Browser]:
+    """The module's Chromium, with nothing open: every context (and page) a test opened is
+    closed after it, so no page of one test streams or draws during the next."""
+    assert module_chromium.is_connected(), "Chromium died during an earlier test of this module"
+    assert not module_chromium.contexts, "a context was left open before this test"
+    yield module_chromium
+    for context in list(module_chromium.contexts):
+        with contextlib.suppress(Exception):  # a page the test crashed on purpose, say
+            await context.close()
