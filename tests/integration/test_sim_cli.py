@@ -84,6 +84,26 @@ def test_sim_dataset_direct_refuses_what_it_cannot_do(tmp_path: Path) -> None:
     assert not (tmp_path / "a").exists() or not list((tmp_path / "a").glob("*.zip"))
 
 
+def test_sim_dataset_held_by_the_watchdog_exits_1_with_the_reason(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The twin's watchdog shortened below the host's pings (0.3 s against 0.5 s at x1): the
+    campaign is held, and the command says so and exits 1 instead of waiting for ever."""
+    profile = TwinParams.profile
+
+    def short_watchdog(name: str, seed: int = 0, **overrides: object) -> TwinParams:
+        return profile(name, seed, **{**overrides, "watchdog_s": 0.3})
+
+    monkeypatch.setattr(TwinParams, "profile", short_watchdog)
+    started = time.monotonic()
+    code, output = _sim_dataset(tmp_path / "held", "--profile", "clean", "--time-scale", "1",
+                                *TINY)
+    assert time.monotonic() - started < 60
+    assert code == 1, output
+    assert "Error: campaign 1 was held by the e-stop (watchdog" in output, output
+    assert "no operator to resume it" in output
+    assert not list((tmp_path / "held").glob("*.zip"))
+
+
 @pytest.mark.slow
 def test_sim_dataset_camera_truth_labels_the_rendered_frames(tmp_path: Path) -> None:
     """Every row's joints come from 1080p frames through the marker pipeline: all present, in
