@@ -45,18 +45,24 @@ def sample(seq: int, ma: int) -> bytes:
     return p.encode(p.Sample(seq, seq * 50, 500.0, 500.0, 0, 0, ma, 0, 0))
 
 
+async def restarted_under_us(peer: ScriptedPeer, link: RigLink) -> None:
+    """Handshake, one sample at A = 100 steps, then a HELLO as from a board that restarted,
+    until the link has counted that restart."""
+    await handshake(peer, link)
+    peer.send(sample(0, 100))
+    async with asyncio.timeout(2.0):
+        while link.latest_sample is None:
+            await asyncio.sleep(0.01)
+    peer.send(p.encode(p.Hello("scripted", "0.1", 1, ())))
+    async with asyncio.timeout(2.0):
+        while link.counters.firmware_resets == 0:
+            await asyncio.sleep(0.01)
+
+
 async def test_a_move_after_a_restart_waits_for_the_first_sample(peer: ScriptedPeer) -> None:
     link, task = await running(peer, FAST)
     try:
-        await handshake(peer, link)
-        peer.send(sample(0, 100))
-        async with asyncio.timeout(2.0):
-            while link.latest_sample is None:
-                await asyncio.sleep(0.01)
-        peer.send(p.encode(p.Hello("scripted", "0.1", 1, ())))  # it restarted under us
-        async with asyncio.timeout(2.0):
-            while link.counters.firmware_resets == 0:
-                await asyncio.sleep(0.01)
+        await restarted_under_us(peer, link)
         mover = asyncio.create_task(link.move("A", 200, wait=False))
         with pytest.raises(TimeoutError):
             await peer.expect(p.Move, timeout_s=0.4)
@@ -78,15 +84,7 @@ async def test_no_sample_after_a_restart_fails_the_move_with_the_link_down(
                         backoff_max_s=0.2)
     link, task = await running(peer, timing)
     try:
-        await handshake(peer, link)
-        peer.send(sample(0, 100))
-        async with asyncio.timeout(2.0):
-            while link.latest_sample is None:
-                await asyncio.sleep(0.01)
-        peer.send(p.encode(p.Hello("scripted", "0.1", 1, ())))
-        async with asyncio.timeout(2.0):
-            while link.counters.firmware_resets == 0:
-                await asyncio.sleep(0.01)
+        await restarted_under_us(peer, link)
 
         async def answer_pings() -> None:  # the rig talks (the link stays up), but no sample
             while True:
