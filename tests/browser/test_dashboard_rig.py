@@ -12,11 +12,7 @@ import pytest
 from playwright.async_api import Browser, Page
 
 from support.browser import Console, open_dashboard, rest, status
-from support.daemon import FAST_TWIN, DaemonProcess
-
-# A 10x twin (FAST_TWIN): the racks' slides and the homing were most of the wait; what is
-# checked is where the rig ends in counts and mm, not how fast it got there.
-DAEMON_ENV = FAST_TWIN
+from support.daemon import DaemonProcess
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
